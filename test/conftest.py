@@ -1,0 +1,36 @@
+"""Shared test fixtures.
+
+Every process the tests start keeps DDS on this host: the variable is forced here, before any
+test module imports rclpy, and each test that touches ROS gets its own ``ROS_DOMAIN_ID``
+(:func:`ros_domain`), so concurrent graphs never see each other.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+from collections.abc import Iterator
+
+import pytest
+
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.pop("ROS_STATIC_PEERS", None)
+
+# Domain ids 100..199 are kept for the tests (0 is the default a user's own graph is on);
+# the base is offset by the pytest process id so two test runs on one host do not collide.
+_BASE = 100 + (os.getpid() % 10) * 10
+_ids = itertools.count()
+
+
+def next_domain_id() -> int:
+    """A domain id not used before by this test session."""
+    return 100 + (_BASE - 100 + next(_ids)) % 100
+
+
+@pytest.fixture
+def ros_domain(monkeypatch: pytest.MonkeyPatch) -> Iterator[int]:
+    """Set a test-specific ``ROS_DOMAIN_ID`` (and LOCALHOST discovery) for this test."""
+    dom = next_domain_id()
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(dom))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    yield dom

@@ -1,0 +1,5 @@
+"""``python -m wheelrail_monitor`` is the ``wheelrail-monitor`` console script."""
+
+from wheelrail_monitor.cli import main
+
+raise SystemExit(main())

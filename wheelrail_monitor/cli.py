@@ -1,0 +1,143 @@
+"""The ``wheelrail-monitor`` command line (CONTRACT section 2).
+
+Each subcommand's options are declared here; its work lives in the module named in
+:data:`COMMANDS`, imported only when that subcommand runs (so ``--help`` and the physics demo
+do not pay for rclpy). Every :class:`~wheelrail_monitor.errors.WheelrailError` becomes one line
+on stderr and exit status 2; Ctrl-C exits 130 after the subcommand has cleaned up.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Callable, Sequence
+
+from wheelrail_monitor import __version__
+from wheelrail_monitor.errors import WheelrailError
+
+PROG = "wheelrail-monitor"
+
+#: subcommand -> "module:function"; the function takes the parsed namespace, returns the exit code.
+COMMANDS: dict[str, str] = {
+    "run": "wheelrail_monitor.run_cmd:cmd_run",
+    "echo": "wheelrail_monitor.echo:cmd_echo",
+    "record": "wheelrail_monitor.bag.cli:cmd_record",
+    "play": "wheelrail_monitor.bag.cli:cmd_play",
+    "info": "wheelrail_monitor.bag.cli:cmd_info",
+    "recover": "wheelrail_monitor.bag.cli:cmd_recover",
+    "analyze": "wheelrail_monitor.analyze:cmd_analyze",
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    """ArgumentParser whose usage errors are one line and exit 2 (no usage dump)."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        raise SystemExit(2)
+
+
+def _positive(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not x > 0 or x != x or x == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a positive finite number: {text!r}")
+    return x
+
+
+def _non_negative(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not x >= 0 or x == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a non-negative finite number: {text!r}")
+    return x
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The full argument parser (also used by the docs and the tests)."""
+    p = _Parser(prog=PROG, description="Wheel-rail adhesion condition monitoring (ROS 2 Jazzy).")
+    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+
+    r = sub.add_parser("run", help="start the node graph on a scenario")
+    r.add_argument("--params", action="append", default=[], metavar="FILE",
+                   help="ROS 2 params file; several merge in order (later wins)")
+    r.add_argument("--scenario", metavar="FILE", help="scenario YAML (CONTRACT section 4)")
+    r.add_argument("--curve", metavar="NAME", help="one rail condition for the whole run")
+    r.add_argument("--duration", type=_positive, metavar="S", help="simulated seconds")
+    r.add_argument("--speedup", type=_positive, metavar="X", help="simulated time per wall time")
+    r.add_argument("--record", metavar="DIR", help="record every topic of the graph to DIR")
+    r.add_argument("--force", action="store_true", help="overwrite an existing bag")
+    r.add_argument("--replay", metavar="BAG", help="feed the estimation nodes from a bag")
+    r.add_argument("--single-process", action="store_true",
+                   help="all nodes in one process on one executor (deterministic)")
+    r.add_argument("--physics-only", action="store_true",
+                   help="no ROS: run the simulator and controller core and print a table")
+    r.add_argument("--quiet", action="store_true", help="no live view, summary only")
+
+    e = sub.add_parser("echo", help="print messages of a live topic like ros2 topic echo")
+    e.add_argument("topic")
+    e.add_argument("--once", action="store_true")
+    e.add_argument("--timeout", type=_positive, metavar="S")
+    e.add_argument("--csv", action="store_true")
+    e.add_argument("--field", metavar="a.b")
+    e.add_argument("--no-arr", action="store_true")
+    e.add_argument("--full-length", action="store_true")
+
+    rec = sub.add_parser("record", help="record live topics to a bag")
+    rec.add_argument("-o", "--output", required=True, metavar="DIR")
+    rec.add_argument("--topics", nargs="+", default=[], metavar="T")
+    rec.add_argument("--all", action="store_true")
+    rec.add_argument("--exclude", metavar="REGEX", help="topics matching this are not recorded")
+    rec.add_argument("--duration", type=_positive, metavar="S")
+    rec.add_argument("--force", action="store_true")
+
+    pl = sub.add_parser("play", help="publish a bag's messages with their recorded timing")
+    pl.add_argument("bag")
+    pl.add_argument("--rate", type=_positive, default=1.0, metavar="R")
+    pl.add_argument("--loop", action="store_true")
+    pl.add_argument("--topics", nargs="+", default=[], metavar="T")
+    pl.add_argument("--start-offset", type=_non_negative, default=0.0, metavar="S")
+    pl.add_argument("--clock", action="store_true", help="publish /clock from bag time")
+
+    i = sub.add_parser("info", help="what ros2 bag info shows")
+    i.add_argument("bag")
+
+    rv = sub.add_parser("recover", help="rebuild index and metadata.yaml of a bag whose recorder was killed")
+    rv.add_argument("bag")
+    rv.add_argument("-o", "--output", metavar="DIR", help="write the recovered bag here instead of in place")
+
+    a = sub.add_parser("analyze", help="run the estimator offline over a bag")
+    a.add_argument("bag")
+    a.add_argument("--out", metavar="DIR")
+    a.add_argument("--force", action="store_true")
+    return p
+
+
+def _handler(command: str) -> Callable[[argparse.Namespace], int]:
+    module, func = COMMANDS[command].split(":")
+    try:
+        mod = importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        if exc.name == module:
+            raise WheelrailError(f"'{command}' is not available in this build") from None
+        raise
+    return getattr(mod, func)  # type: ignore[no-any-return]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the console script; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    try:
+        return int(_handler(args.command)(args) or 0)
+    except WheelrailError as exc:
+        sys.stderr.write(f"{PROG} {args.command}: error: {exc}\n")
+        return 2
+    except KeyboardInterrupt:
+        return 130
