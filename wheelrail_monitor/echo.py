@@ -1,0 +1,368 @@
+"""``wheelrail-monitor echo``: print a live topic exactly as ``ros2 topic echo`` prints it.
+
+The text reproduces ROS 2 Jazzy's ros2cli (``ros2topic/verb/echo.py``) and
+``rosidl_runtime_py.convert`` (``message_to_ordereddict`` / ``message_to_yaml`` /
+``message_to_csv``), which are not installed here, so the rules are re-implemented:
+
+* a message becomes an ordered mapping in field order; ``bytes`` (``byte``/``octet`` fields,
+  e.g. ``DiagnosticStatus.level``) become a ``str`` of the same code points; numpy scalars
+  become Python scalars; fixed arrays, sequences and ``array.array`` become lists;
+* with a truncation length (128 unless ``--full-length``) longer strings get ``...``
+  appended and longer sequences are cut and get one more element, the string ``'...'``;
+* ``--no-arr`` replaces every array or sequence field by ``'<array type: double[9]>'`` or
+  ``'<sequence type: pkg/msg/T, length: N>'``;
+* the mapping is dumped with PyYAML's default ``Dumper`` in block style, ``width=sys.maxsize``,
+  ``allow_unicode=True`` (so floats print as ``repr`` with ``.0`` added before an exponent:
+  ``1.0e-05``; strings are quoted as PyYAML quotes them: ``''``, ``'...'``, ``"\\0"``),
+  and ``---`` follows each message;
+* ``--csv`` prints one line of comma-separated ``str()`` values of all leaf fields, nothing
+  after it;
+* ``--field a.b`` selects a sub-field; a field that is not a message is printed with ``str()``
+  and followed by ``---`` (as ros2cli does, also with ``--csv``).
+
+Only the formatting functions are pure; :func:`cmd_echo` is the thin ROS layer.
+"""
+
+from __future__ import annotations
+
+import argparse
+import array
+import os
+import sys
+import time
+from collections import OrderedDict
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import yaml
+
+from wheelrail_monitor.errors import ConfigError, GraphError
+from wheelrail_monitor.rosutil import (
+    confine_dds_env,
+    message_class,
+    qos_matching_publishers,
+    topic_types,
+)
+
+#: ros2cli's default ``--truncate-length``.
+DEFAULT_TRUNCATE_LENGTH = 128
+#: Seconds to wait for a topic before telling the user we are still waiting.
+WAITING_NOTICE_AFTER = 2.0
+
+_SEQUENCE_TYPES = (list, tuple, array.array, np.ndarray)
+
+
+class _OrderedDumper(yaml.Dumper):
+    """PyYAML's default Dumper plus the OrderedDict representer ros2cli registers globally."""
+
+
+def _represent_ordereddict(dumper: yaml.Dumper, data: OrderedDict[Any, Any]) -> yaml.Node:
+    items = [(dumper.represent_data(k), dumper.represent_data(v)) for k, v in data.items()]
+    return yaml.nodes.MappingNode("tag:yaml.org,2002:map", items)
+
+
+_OrderedDumper.add_representer(OrderedDict, _represent_ordereddict)
+
+
+def _type_name(value_type: Any) -> str:
+    from rosidl_parser import definition as d
+
+    if isinstance(value_type, d.BasicType):
+        return str(value_type.typename)
+    if isinstance(value_type, d.AbstractString):
+        return "string"
+    if isinstance(value_type, d.AbstractWString):
+        return "wstring"
+    if isinstance(value_type, d.NamedType):
+        return str(value_type.name)
+    if isinstance(value_type, d.NamespacedType):
+        return "/".join(value_type.namespaced_name())
+    return "unknown"
+
+
+def _abbreviate_array(value: Any, field_type: Any) -> str:
+    from rosidl_parser import definition as d
+
+    name = _type_name(field_type.value_type)
+    if isinstance(field_type, d.Array):
+        return f"<array type: {name}[{field_type.size}]>"
+    if isinstance(field_type, d.BoundedSequence):
+        return f"<sequence type: {name}[{field_type.maximum_size}], length: {len(value)}>"
+    if isinstance(field_type, d.UnboundedSequence):
+        return f"<sequence type: {name}, length: {len(value)}>"
+    return "unknown"
+
+
+def _fields(msg: Any) -> list[tuple[str, Any]]:
+    """(field name, rosidl field type) in .msg order."""
+    return list(zip(msg.get_fields_and_field_types().keys(), msg.SLOT_TYPES))
+
+
+def _convert_value(value: Any, *, field_type: Any = None, truncate_length: int | None = None,
+                   no_arr: bool = False, no_str: bool = False) -> Any:
+    kw = dict(truncate_length=truncate_length, no_arr=no_arr, no_str=no_str)
+    if isinstance(value, bytes):
+        cut = truncate_length is not None and len(value) > truncate_length
+        text = "".join(chr(c) for c in (value[:truncate_length] if cut else value))
+        return text + "..." if cut else text
+    if isinstance(value, str):
+        if no_str:
+            return f"<string length: <{len(value)}>>"
+        if truncate_length is not None and len(value) > truncate_length:
+            return value[:truncate_length] + "..."
+        return value
+    if isinstance(value, _SEQUENCE_TYPES):
+        kind = tuple if isinstance(value, tuple) else list
+        if no_arr and field_type is not None:
+            return _abbreviate_array(value, field_type)
+        if truncate_length is not None and len(value) > truncate_length:
+            return kind([_convert_value(v, **kw) for v in value[:truncate_length]] + ["..."])
+        return kind([_convert_value(v, **kw) for v in value])
+    if isinstance(value, dict):
+        out = OrderedDict() if isinstance(value, OrderedDict) else {}
+        for k, v in value.items():
+            out[_convert_value(k)] = _convert_value(v, **kw)
+        return out
+    if isinstance(value, np.number):
+        return value.item()
+    if isinstance(value, (bool, float, int)):
+        return value
+    return message_to_ordereddict(value, **kw)
+
+
+def message_to_ordereddict(msg: Any, *, truncate_length: int | None = None,
+                           no_arr: bool = False, no_str: bool = False) -> OrderedDict[str, Any]:
+    """A message as an ordered mapping of plain Python values (rosidl_runtime_py's rules).
+
+    Parameters
+    ----------
+    msg : ROS message
+        Any generated message instance.
+    truncate_length : int or None, keyword-only
+        Cut strings, bytes and sequences longer than this (``None``: never).
+    no_arr, no_str : bool, keyword-only
+        Replace array/sequence fields (string fields) by a short description.
+    """
+    return OrderedDict(
+        (name, _convert_value(getattr(msg, name, None), field_type=ftype,
+                              truncate_length=truncate_length, no_arr=no_arr, no_str=no_str))
+        for name, ftype in _fields(msg))
+
+
+def message_to_yaml(msg: Any, *, truncate_length: int | None = None, no_arr: bool = False,
+                    no_str: bool = False, flow_style: bool = False) -> str:
+    """A message as the YAML text ``ros2 topic echo`` prints (without the ``---``)."""
+    return yaml.dump(
+        message_to_ordereddict(msg, truncate_length=truncate_length, no_arr=no_arr,
+                               no_str=no_str),
+        Dumper=_OrderedDumper, allow_unicode=True, width=sys.maxsize,
+        default_flow_style=flow_style)
+
+
+def message_to_csv(msg: Any, *, truncate_length: int | None = None, no_arr: bool = False,
+                   no_str: bool = False) -> str:
+    """A message as the comma-separated line ``ros2 topic echo --csv`` prints (no newline)."""
+
+    def to_string(val: Any, field_type: Any = None) -> str:
+        if isinstance(val, _SEQUENCE_TYPES):
+            if no_arr and field_type is not None:
+                return _abbreviate_array(val, field_type)
+            parts: list[str] = []
+            for i, v in enumerate(val):
+                if truncate_length is not None and i >= truncate_length:
+                    parts.append("...")
+                    break
+                parts.append(to_string(v))
+            return ",".join(parts)
+        if isinstance(val, (bool, bytes, float, int, str, np.number)):
+            if no_str and isinstance(val, str):
+                val = f"<string length: <{len(val)}>>"
+            elif isinstance(val, (bytes, str)) and truncate_length is not None \
+                    and len(val) > truncate_length:
+                val = val[:truncate_length] + (b"..." if isinstance(val, bytes) else "...")
+            return str(val)
+        return message_to_csv(val, truncate_length=truncate_length, no_arr=no_arr,
+                              no_str=no_str)
+
+    return ",".join(to_string(getattr(msg, name), ftype) for name, ftype in _fields(msg))
+
+
+def is_message(value: Any) -> bool:
+    """True for a generated ROS message instance (it has fields), False for a plain value."""
+    return hasattr(value, "__slots__") and hasattr(value, "get_fields_and_field_types")
+
+
+def select_field(msg: Any, path: Sequence[str]) -> Any:
+    """The sub-field ``path`` (``["header", "stamp"]``) of ``msg``.
+
+    Raises
+    ------
+    ConfigError
+        A name on the path is not a field (the message names the path and the type).
+    """
+    value = msg
+    for name in path:
+        fields = value.get_fields_and_field_types() if is_message(value) else {}
+        if name not in fields:
+            where = type(value).__name__
+            raise ConfigError(
+                f"invalid field '{'.'.join(path)}': {where} has no field {name!r}"
+                + (f" (fields: {', '.join(fields)})" if fields else ""))
+        value = getattr(value, name)
+    return value
+
+
+def parse_field(text: str | None) -> list[str] | None:
+    """``"a.b"`` -> ``["a", "b"]`` (empty parts dropped, as ros2cli); ``None`` stays ``None``."""
+    if text is None:
+        return None
+    path = [p for p in text.split(".") if p]
+    if not path:
+        raise ConfigError(f"invalid field value {text!r}")
+    return path
+
+
+def format_echo(msg: Any, *, field: Sequence[str] | None = None, csv: bool = False,
+                truncate_length: int | None = DEFAULT_TRUNCATE_LENGTH, no_arr: bool = False,
+                no_str: bool = False) -> str:
+    """The exact text ``ros2 topic echo`` prints for one received message.
+
+    Parameters
+    ----------
+    msg : ROS message
+        The received message.
+    field : sequence of str, optional, keyword-only
+        Sub-field to print (``--field a.b`` -> ``["a", "b"]``).
+    csv : bool, keyword-only
+        One comma-separated line instead of YAML.
+    truncate_length : int or None, keyword-only
+        128 by default; ``None`` with ``--full-length``.
+    no_arr, no_str : bool, keyword-only
+        Abbreviate array/sequence (string) fields.
+
+    Returns
+    -------
+    str
+        The printed text, ending with a newline (YAML and plain values end with ``---\\n``).
+    """
+    sub = select_field(msg, field) if field else msg
+    if not is_message(sub):
+        return f"{sub}\n---\n"
+    if csv:
+        return message_to_csv(sub, truncate_length=truncate_length, no_arr=no_arr,
+                              no_str=no_str) + "\n"
+    return message_to_yaml(sub, truncate_length=truncate_length, no_arr=no_arr,
+                           no_str=no_str) + "---\n"
+
+
+def check_field_path(cls: type[Any], path: Sequence[str]) -> None:
+    """Check ``path`` against the message class before subscribing (same error as
+    :func:`select_field`)."""
+    select_field(cls(), path)
+
+
+def _wait_type(node: Any, topic: str, deadline: float | None, timeout: float | None) -> str:
+    """Wait for the topic's type; a notice on stderr once if it takes a while."""
+    t0 = time.monotonic()
+    noticed = False
+    while True:
+        types = topic_types(node, topic)
+        if len(types) == 1:
+            return types[0]
+        if len(types) > 1:
+            raise GraphError(f"cannot echo topic {topic!r}: it carries more than one type: "
+                             f"{', '.join(types)}")
+        now = time.monotonic()
+        if deadline is not None and now >= deadline:
+            raise GraphError(f"topic {topic!r} did not appear within --timeout {timeout:g} s")
+        if not noticed and now - t0 >= WAITING_NOTICE_AFTER:
+            sys.stderr.write(f"echo: waiting for topic {topic!r} to appear...\n")
+            sys.stderr.flush()
+            noticed = True
+        time.sleep(0.05)
+
+
+def echo(topic: str, *, once: bool = False, timeout: float | None = None, csv: bool = False,
+         field: str | None = None, no_arr: bool = False, full_length: bool = False,
+         out: Any = None) -> int:
+    """Subscribe to ``topic`` and print each message as ``ros2 topic echo`` does.
+
+    The type comes from the graph (waiting until the topic appears); the QoS matches the
+    current publishers (:func:`~wheelrail_monitor.rosutil.qos_matching_publishers`).
+
+    Parameters
+    ----------
+    topic : str
+        Topic name.
+    once : bool, keyword-only
+        Exit after the first message.
+    timeout : float or None, keyword-only
+        Wall-clock seconds, counted from the start, after which the command ends with status
+        0 and whatever it printed; if the topic has not even appeared by then, a
+        :class:`~wheelrail_monitor.errors.GraphError` is raised (exit status 2).
+    csv, field, no_arr, full_length : keyword-only
+        As the command-line options.
+    out : text stream, optional, keyword-only
+        Where to print (``sys.stdout``).
+
+    Returns
+    -------
+    int
+        Exit status: 0.
+    """
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    stream = sys.stdout if out is None else out
+    path = parse_field(field)
+    truncate = None if full_length else DEFAULT_TRUNCATE_LENGTH
+    start = time.monotonic()
+    deadline = None if timeout is None else start + timeout
+    confine_dds_env()
+    context = rclpy.Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        node = rclpy.create_node(f"_wheelrail_monitor_echo_{os.getpid()}",
+                                 context=context, start_parameter_services=False)
+        name = node.resolve_topic_name(topic)
+        cls = message_class(_wait_type(node, name, deadline, timeout))
+        if path:
+            check_field_path(cls, path)
+        done = False
+
+        def on_message(msg: Any) -> None:
+            nonlocal done
+            if done:
+                return
+            stream.write(format_echo(msg, field=path, csv=csv, truncate_length=truncate,
+                                     no_arr=no_arr))
+            stream.flush()
+            if once:
+                done = True
+
+        node.create_subscription(cls, name, on_message, qos_matching_publishers(node, name))
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        while not done:
+            if deadline is not None:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                executor.spin_once(timeout_sec=min(0.1, left))
+            else:
+                executor.spin_once(timeout_sec=0.1)
+        return 0
+    except BrokenPipeError:  # ``echo ... | head``: the reader is gone, that is fine
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # no second error when Python flushes at exit
+        return 0
+    finally:
+        context.try_shutdown()
+
+
+def cmd_echo(args: argparse.Namespace) -> int:
+    """Entry of ``wheelrail-monitor echo`` (arguments declared in :mod:`wheelrail_monitor.cli`)."""
+    return echo(args.topic, once=args.once, timeout=args.timeout, csv=args.csv,
+                field=args.field, no_arr=args.no_arr, full_length=args.full_length)
