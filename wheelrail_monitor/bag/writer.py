@@ -1,0 +1,313 @@
+"""MCAP bag writer: the files ``ros2 bag record -s mcap -o DIR`` leaves behind.
+
+``DIR/DIR_0.mcap`` (MCAP ``ros2`` profile, zstd-compressed chunks with message indexes,
+statistics, summary and summary offsets; one ``ros2msg`` schema per type named
+``pkg/msg/Type``; one ``cdr`` channel per topic with the metadata ``offered_qos_profiles``
+and ``topic_type_hash``; a ``rosbag2`` metadata record holding ``serialized_metadata``) and
+``DIR/metadata.yaml`` (rosbag2 version 9), written when the writer is closed.
+
+Every completed chunk is handed to the operating system at once, so a writer process that
+is killed leaves all messages up to the last chunk boundary in the file
+(:mod:`wheelrail_monitor.bag.recover` turns such a file into a complete bag).
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import IO, Any
+
+from mcap.writer import CompressionType, IndexType, Writer
+
+from wheelrail_monitor import __version__
+from wheelrail_monitor.bag import _yaml
+from wheelrail_monitor.bag import qos as _qos
+from wheelrail_monitor.bag.metadata import (METADATA_FILENAME, BagMetadata, TopicInfo,
+                                            write_metadata)
+from wheelrail_monitor.bag.schema import message_definition, type_hash as _type_hash
+from wheelrail_monitor.errors import BagError
+
+LIBRARY = f"wheelrail_monitor/{__version__}; mcap-python"
+DEFAULT_CHUNK_SIZE = 1024 * 1024
+_BAG_FILE_SUFFIXES = (".mcap", ".yaml", ".db3", ".tmp", ".mcap.tmp")
+
+
+class _WriteThrough:
+    """Binary file whose every write goes straight to the OS (the MCAP writer only writes
+    whole records: header, finished chunks with their indexes, the summary)."""
+
+    def __init__(self, path: Path) -> None:
+        self._fh: IO[bytes] = open(path, "xb")
+
+    def write(self, data: bytes | bytearray | memoryview) -> int:
+        n = self._fh.write(data)
+        self._fh.flush()
+        return n
+
+    def tell(self) -> int:
+        return self._fh.tell()
+
+    def flush(self) -> None:
+        self._fh.flush()
+
+    def fsync(self) -> None:
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+def bag_file_name(directory: Path) -> str:
+    """``DIR_0.mcap`` for the bag directory ``DIR`` (rosbag2's naming)."""
+    return f"{directory.name}_0.mcap"
+
+
+def prepare_directory(directory: str | os.PathLike[str], *, force: bool = False) -> Path:
+    """Create the bag directory; refuse an existing non-empty one unless ``force``.
+
+    With ``force`` only bag files (``*.mcap``, ``metadata.yaml``, ``*.db3``, temp files) in
+    it are removed; a directory holding anything else is never emptied.
+    """
+    path = Path(directory)
+    if path.name in ("", ".", ".."):
+        path = path.resolve()
+    if path.exists() and not path.is_dir():
+        raise BagError(f"{path}: exists and is not a directory")
+    if path.is_dir():
+        entries = list(path.iterdir())
+        if entries and not force:
+            raise BagError(f"{path}: bag already exists (use --force to overwrite)")
+        others = [e for e in entries if not (e.is_file() and (e.name == METADATA_FILENAME
+                  or e.name.endswith(_BAG_FILE_SUFFIXES)))]
+        if others:
+            raise BagError(f"{path}: holds files that are not part of a bag "
+                           f"({others[0].name}); not overwriting")
+        for e in entries:
+            e.unlink()
+    else:
+        try:
+            path.mkdir(parents=True)
+        except OSError as exc:
+            raise BagError(f"{path}: cannot create bag directory ({exc.strerror})") from None
+    return path
+
+
+@dataclass
+class _Topic:
+    name: str
+    type: str
+    channel_id: int
+    serialization_format: str
+    qos: tuple[dict[str, Any], ...]
+    type_hash: str
+    count: int = 0
+
+
+@dataclass
+class _Stats:
+    start: int | None = None
+    end: int | None = None
+    count: int = 0
+    topics: dict[str, _Topic] = field(default_factory=dict)
+
+
+class BagWriter:
+    """Write a rosbag2-compatible MCAP bag directory.
+
+    Parameters
+    ----------
+    directory : path
+        The bag directory ``DIR``; the MCAP file is ``DIR/DIR_0.mcap``.
+    force : bool
+        Overwrite an existing bag in ``DIR`` (see :func:`prepare_directory`).
+    chunk_size : int
+        Uncompressed chunk size [bytes] at which a chunk is compressed and written.
+    compression : {"zstd", "lz4", "none"}
+        Chunk compression.
+    ros_distro : str
+        Written to ``metadata.yaml`` (``ros_distro``).
+    library : str
+        The MCAP header's library string.
+
+    Notes
+    -----
+    Thread-safe: :meth:`write` may be called from several executor threads.
+    """
+
+    def __init__(self, directory: str | os.PathLike[str], *, force: bool = False,
+                 chunk_size: int = DEFAULT_CHUNK_SIZE, compression: str = "zstd",
+                 ros_distro: str | None = None, library: str = LIBRARY) -> None:
+        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+                "none": CompressionType.NONE, "": CompressionType.NONE}
+        if compression not in comp:
+            raise BagError(f"unknown chunk compression {compression!r} (zstd, lz4, none)")
+        if chunk_size <= 0:
+            raise BagError(f"chunk_size must be positive, got {chunk_size}")
+        self.directory = prepare_directory(directory, force=force)
+        self.path = self.directory / bag_file_name(self.directory)
+        self.ros_distro = ros_distro or os.environ.get("ROS_DISTRO") or "jazzy"
+        self._lock = threading.Lock()
+        self._stream = _WriteThrough(self.path)
+        self._writer = Writer(self._stream, chunk_size=chunk_size, compression=comp[compression],
+                              index_types=IndexType.ALL, use_chunking=True, use_statistics=True,
+                              use_summary_offsets=True)
+        self._writer.start(profile="ros2", library=library)
+        self._schemas: dict[str, int] = {}
+        self._stats = _Stats()
+        self._closed = False
+
+    # -- topics ---------------------------------------------------------------------------
+    def add_topic(self, name: str, type_name: str, *, offered_qos_profiles: Iterable[Any] | str = (),
+                  type_hash: str = "", serialization_format: str = "cdr",
+                  schema: tuple[str, bytes] | None = None) -> None:
+        """Declare a topic (idempotent for the same name).
+
+        Parameters
+        ----------
+        name, type_name : str
+            Topic name and ``pkg/msg/Type``.
+        offered_qos_profiles : iterable of QoSProfile or dict, or str
+            The publishers' QoS; a string is taken as already-serialised channel metadata.
+        type_hash : str
+            ``RIHS01_...`` (``str(TopicEndpointInfo.topic_type_hash)``); if empty, the hash
+            from the local type description is used (unless ``schema`` is given).
+        schema : (encoding, data), optional
+            Use this schema instead of building it from the local ``.msg`` files (used when
+            copying a bag).
+        """
+        with self._lock:
+            self._check_open()
+            if name in self._stats.topics:
+                return
+            if isinstance(offered_qos_profiles, str):
+                qos_text = offered_qos_profiles
+                qos_list = tuple(_qos.parse(qos_text))
+            else:
+                qos_list = tuple(_qos.profiles_to_list(offered_qos_profiles))
+                qos_text = _yaml.dump(list(qos_list))
+            schema_given = schema
+            sid = self._schemas.get(type_name)
+            if sid is None:
+                if schema is None:
+                    encoding, text = message_definition(type_name)
+                    schema = (encoding, text.encode("utf-8"))
+                sid = self._writer.register_schema(type_name, schema[0], schema[1])
+                self._schemas[type_name] = sid
+            if not type_hash and schema_given is None:
+                type_hash = _type_hash(type_name)
+            cid = self._writer.register_channel(
+                name, serialization_format, sid,
+                {"offered_qos_profiles": qos_text, "topic_type_hash": type_hash})
+            self._stats.topics[name] = _Topic(name, type_name, cid, serialization_format,
+                                              qos_list, type_hash)
+
+    def has_topic(self, name: str) -> bool:
+        """Whether :meth:`add_topic` was called for ``name``."""
+        return name in self._stats.topics
+
+    # -- messages -------------------------------------------------------------------------
+    def write(self, topic: str, data: bytes, log_time: int, publish_time: int | None = None,
+              sequence: int = 0) -> None:
+        """Append one serialised message.
+
+        Parameters
+        ----------
+        topic : str
+            A topic declared with :meth:`add_topic`.
+        data : bytes
+            CDR bytes.
+        log_time : int
+            Receive time [ns] in the recording graph's clock.
+        publish_time : int, optional
+            Source (publication) time [ns]; ``log_time`` if not given.
+        """
+        with self._lock:
+            self._check_open()
+            t = self._stats.topics.get(topic)
+            if t is None:
+                raise BagError(f"{self.path}: topic {topic!r} was not added to the bag")
+            log_time = int(log_time)
+            if log_time < 0:
+                log_time = 0
+            self._writer.add_message(t.channel_id, log_time, data,
+                                     log_time if publish_time is None else int(publish_time),
+                                     sequence & 0xFFFFFFFF)
+            t.count += 1
+            st = self._stats
+            st.count += 1
+            st.start = log_time if st.start is None else min(st.start, log_time)
+            st.end = log_time if st.end is None else max(st.end, log_time)
+
+    def flush(self) -> None:
+        """Close the current chunk now (a killed process keeps everything written so far)."""
+        with self._lock:
+            if not self._closed:
+                self._writer.flush()
+
+    @property
+    def message_count(self) -> int:
+        """Messages written so far."""
+        return self._stats.count
+
+    def counts(self) -> dict[str, int]:
+        """Messages written so far, per topic."""
+        with self._lock:
+            return {n: t.count for n, t in self._stats.topics.items()}
+
+    # -- closing --------------------------------------------------------------------------
+    def metadata(self) -> BagMetadata:
+        """The bag's metadata as it stands (what :meth:`close` writes)."""
+        st = self._stats
+        start = st.start or 0
+        return BagMetadata(
+            starting_time=start, duration=(st.end or start) - start, message_count=st.count,
+            topics=tuple(TopicInfo(t.name, t.type, t.serialization_format, t.count, t.qos,
+                                   t.type_hash) for t in st.topics.values()),
+            relative_file_paths=(self.path.name,), ros_distro=self.ros_distro)
+
+    def close(self) -> Path:
+        """Finish the MCAP file (summary, indexes) and write ``metadata.yaml``; idempotent.
+
+        Returns
+        -------
+        Path
+            The bag directory.
+        """
+        with self._lock:
+            if self._closed:
+                return self.directory
+            self._closed = True
+            meta = self.metadata()
+            try:
+                self._writer.add_metadata("rosbag2", {"serialized_metadata": meta.dump_serialized()})
+                self._writer.finish()
+                self._stream.fsync()
+            finally:
+                self._stream.close()
+            write_metadata(self.directory, meta)
+        return self.directory
+
+    def abort(self) -> None:
+        """Stop without writing the summary (the file then looks like a killed recording)."""
+        with self._lock:
+            if not self._closed:
+                self._closed = True
+                self._stream.close()
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise BagError(f"{self.path}: bag writer already closed")
+
+    def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+
