@@ -105,6 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--topics", nargs="+", default=[], metavar="T")
     pl.add_argument("--start-offset", type=_non_negative, default=0.0, metavar="S")
     pl.add_argument("--clock", action="store_true", help="publish /clock from bag time")
+    pl.add_argument("--wait-for-subscribers", type=_non_negative, default=0.0, metavar="S",
+                    help="wait up to S seconds until every played topic has a subscriber")
 
     i = sub.add_parser("info", help="what ros2 bag info shows")
     i.add_argument("bag")

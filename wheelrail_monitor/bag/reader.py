@@ -9,7 +9,6 @@ cut short by a killed recorder is refused by default (``run wheelrail-monitor re
 
 from __future__ import annotations
 
-import importlib
 import io
 import os
 from collections.abc import Iterable, Iterator
@@ -19,8 +18,7 @@ from types import TracebackType
 from typing import IO, Any, NamedTuple
 
 from wheelrail_monitor.bag.metadata import METADATA_FILENAME, BagMetadata, TopicInfo, read_metadata
-from wheelrail_monitor.bag.schema import split_type
-from wheelrail_monitor.errors import BagError
+from wheelrail_monitor.errors import BagError, ConfigError
 
 MAGIC = b"\x89MCAP0\r\n"
 
@@ -60,26 +58,20 @@ class Channel:
     schema_data: bytes
 
 
-_CLASSES: dict[str, type] = {}
-
-
 def message_class(type_name: str) -> type:
-    """The Python message class of ``"pkg/msg/Type"`` (imported on first use).
+    """The Python message class of ``"pkg/msg/Type"`` (:func:`wheelrail_monitor.rosutil.message_class`).
 
     Raises
     ------
     BagError
         The type name is malformed or its package is not installed.
     """
-    cls = _CLASSES.get(type_name)
-    if cls is None:
-        pkg, ns, name = split_type(type_name)
-        try:
-            cls = getattr(importlib.import_module(f"{pkg}.{ns}"), name)
-        except (ImportError, AttributeError):
-            raise BagError(f"message type {type_name} is not installed") from None
-        _CLASSES[type_name] = cls
-    return cls
+    from wheelrail_monitor.rosutil import message_class as _message_class
+
+    try:
+        return _message_class(type_name)
+    except ConfigError as exc:
+        raise BagError(str(exc)) from None
 
 
 def _reason(exc: BaseException) -> str:
@@ -154,7 +146,8 @@ class _File:
         self.complete = kind == "ok"
         if not self.complete and not tolerant:
             raise BagError(f"{path}: truncated MCAP file (no footer; recorder killed?) - "
-                           f"run 'wheelrail-monitor recover {bag}'")
+                           + (f"run 'wheelrail-monitor recover {bag}'" if bag.is_dir()
+                              else f"run 'wheelrail-monitor recover {bag} -o DIR'"))
         self.channels: dict[int, Channel] = {}
         self.counts: dict[int, int] | None = None
         self.start: int | None = None
@@ -246,6 +239,18 @@ class _File:
                 continue
             yield RawMessage(ch.topic, schema.name if schema else "", msg.log_time,
                              msg.publish_time, msg.data)
+
+    def metadata_record(self, name: str) -> dict[str, str]:
+        """Key/values of the first MCAP metadata record called ``name`` ({} if none)."""
+        if not self.complete:
+            return {}
+        try:
+            for rec in self._reader.iter_metadata():
+                if rec.name == name:
+                    return dict(rec.metadata)
+        except Exception:  # noqa: BLE001 - informative only
+            return {}
+        return {}
 
     def close(self) -> None:
         self._fh.close()
@@ -367,6 +372,25 @@ class BagReader:
     def profile(self) -> str:
         """The MCAP header profile of the first file (``ros2`` for ROS 2 bags)."""
         return self._files[0].profile if self._files else ""
+
+    @property
+    def ros_distro(self) -> str:
+        """ROS distribution that wrote the bag (metadata.yaml or the MCAP ``rosbag2`` record)."""
+        import yaml
+
+        if self.metadata is not None and self.metadata.ros_distro:
+            return self.metadata.ros_distro
+        for f in self._files:
+            rec = f.metadata_record("rosbag2")
+            if rec.get("ROS_DISTRO"):
+                return rec["ROS_DISTRO"]
+            try:
+                data = yaml.safe_load(rec.get("serialized_metadata", "") or "")
+            except yaml.YAMLError:
+                data = None
+            if isinstance(data, dict) and data.get("ros_distro"):
+                return str(data["ros_distro"])
+        return ""
 
     # -- messages -------------------------------------------------------------------------
     def messages(self, topics: Iterable[str] | None = None, *, start_time: int | None = None,

@@ -133,6 +133,14 @@ class BagWriter:
         Written to ``metadata.yaml`` (``ros_distro``).
     library : str
         The MCAP header's library string.
+    file_name : str, optional
+        Name of the MCAP file in the directory (default ``DIR_0.mcap``).
+    create : bool
+        Create (and with ``force`` clear) the directory; if False it must exist and only
+        the MCAP file (which must not exist yet) and ``metadata.yaml`` are written.
+    temp_suffix : str
+        Write the MCAP file under ``name + temp_suffix`` and rename it to its name on
+        :meth:`close` (used by recover to replace a damaged file atomically).
 
     Notes
     -----
@@ -141,18 +149,30 @@ class BagWriter:
 
     def __init__(self, directory: str | os.PathLike[str], *, force: bool = False,
                  chunk_size: int = DEFAULT_CHUNK_SIZE, compression: str = "zstd",
-                 ros_distro: str | None = None, library: str = LIBRARY) -> None:
+                 ros_distro: str | None = None, library: str = LIBRARY,
+                 file_name: str | None = None, create: bool = True, temp_suffix: str = "") -> None:
         comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                 "none": CompressionType.NONE, "": CompressionType.NONE}
         if compression not in comp:
             raise BagError(f"unknown chunk compression {compression!r} (zstd, lz4, none)")
         if chunk_size <= 0:
             raise BagError(f"chunk_size must be positive, got {chunk_size}")
-        self.directory = prepare_directory(directory, force=force)
-        self.path = self.directory / bag_file_name(self.directory)
+        if create:
+            self.directory = prepare_directory(directory, force=force)
+        else:
+            self.directory = Path(directory)
+            if not self.directory.is_dir():
+                raise BagError(f"{self.directory}: not a directory")
+        self.path = self.directory / (file_name or bag_file_name(self.directory))
+        self._temp = self.path.with_name(self.path.name + temp_suffix) if temp_suffix else self.path
         self.ros_distro = ros_distro or os.environ.get("ROS_DISTRO") or "jazzy"
         self._lock = threading.Lock()
-        self._stream = _WriteThrough(self.path)
+        try:
+            self._stream = _WriteThrough(self._temp)
+        except FileExistsError:
+            raise BagError(f"{self._temp}: already exists; not overwriting") from None
+        except OSError as exc:
+            raise BagError(f"{self._temp}: cannot create ({exc.strerror})") from None
         self._writer = Writer(self._stream, chunk_size=chunk_size, compression=comp[compression],
                               index_types=IndexType.ALL, use_chunking=True, use_statistics=True,
                               use_summary_offsets=True)
@@ -289,6 +309,8 @@ class BagWriter:
                 self._stream.fsync()
             finally:
                 self._stream.close()
+            if self._temp != self.path:
+                os.replace(self._temp, self.path)
             write_metadata(self.directory, meta)
         return self.directory
 
@@ -298,6 +320,8 @@ class BagWriter:
             if not self._closed:
                 self._closed = True
                 self._stream.close()
+                if self._temp != self.path:
+                    self._temp.unlink(missing_ok=True)
 
     def _check_open(self) -> None:
         if self._closed:

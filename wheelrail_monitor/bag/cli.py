@@ -1,0 +1,143 @@
+"""The bag subcommands: ``record``, ``play``, ``info``, ``recover`` (CONTRACT sections 2, 5).
+
+Each ``cmd_*`` takes the argparse namespace built in :mod:`wheelrail_monitor.cli` and
+returns the exit status; errors are :class:`~wheelrail_monitor.errors.WheelrailError`
+(one line, exit 2). ``record`` and ``play`` confine DDS to this host unless the user set
+``ROS_AUTOMATIC_DISCOVERY_RANGE`` (before ``rclpy.init``), and stop cleanly on SIGINT and
+SIGTERM: the recorder then drains its queues and closes the bag (summary, indexes,
+``metadata.yaml``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import Any
+
+from wheelrail_monitor.errors import ConfigError
+
+RECORDER_NODE = "wheelrail_recorder"
+PLAYER_NODE = "wheelrail_player"
+
+
+@contextmanager
+def _stop_on_signals(stop: Callable[[], None]) -> Iterator[None]:
+    """Call ``stop`` on SIGINT/SIGTERM inside the block; restore the old handlers after."""
+    old = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        old[sig] = signal.signal(sig, lambda _s, _f: stop())
+    try:
+        yield
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+
+
+@contextmanager
+def _ros(node_name: str) -> Iterator[Any]:
+    """rclpy context (no rclpy signal handlers: ours stop the work cleanly) with one node."""
+    from wheelrail_monitor.rosutil import confine_dds_env
+
+    confine_dds_env()
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    context = rclpy.Context()  # own context: also usable from a process that runs others
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node(node_name, context=context)
+    try:
+        yield node
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    """``record -o DIR [--topics T ...] [--all] [--exclude REGEX] [--duration S] [--force]``."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    from wheelrail_monitor.bag.recorder import Recorder
+    from wheelrail_monitor.bag.writer import BagWriter
+
+    if not args.topics and not args.all:
+        raise ConfigError("record: give --topics T ... or --all")
+    if args.exclude:
+        try:
+            re.compile(args.exclude)
+        except re.error as exc:
+            raise ConfigError(f"record: invalid --exclude regular expression {args.exclude!r}: {exc}") from None
+    stop = threading.Event()
+    writer = BagWriter(args.output, force=args.force)
+    recorder = None
+    try:
+        with _stop_on_signals(stop.set), _ros(RECORDER_NODE) as node:
+            executor = SingleThreadedExecutor(context=node.context)
+            executor.add_node(node)
+            recorder = Recorder(node, writer, topics=args.topics, all_topics=args.all,
+                                exclude=args.exclude)
+            what = "all topics" if args.all else ", ".join(args.topics)
+            sys.stderr.write(f"Recording {what} to {writer.directory} (Ctrl-C to stop)\n")
+            deadline = None if args.duration is None else time.monotonic() + args.duration
+            while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
+                executor.spin_once(timeout_sec=0.1)
+            recorder.stop()
+            executor.remove_node(node)
+            executor.shutdown()
+    finally:
+        if recorder is not None:
+            recorder.stop()
+        directory = writer.close()
+    counts = writer.counts()
+    sys.stderr.write(f"Recorded {sum(counts.values())} messages on {len(counts)} topics to {directory}\n")
+    for topic, n in sorted(counts.items()):
+        sys.stderr.write(f"  {topic}: {n}\n")
+    return 0
+
+
+def cmd_play(args: argparse.Namespace) -> int:
+    """``play BAG [--rate R] [--loop] [--topics T ...] [--start-offset S] [--clock]
+    [--wait-for-subscribers S]``."""
+    from wheelrail_monitor.bag.player import Player
+    from wheelrail_monitor.bag.reader import BagReader
+
+    with BagReader(args.bag) as reader:
+        player = None
+        with _stop_on_signals(lambda: player.stop() if player else None), _ros(PLAYER_NODE) as node:
+            player = Player(node, reader, rate=args.rate, loop=args.loop, topics=args.topics,
+                            start_offset=args.start_offset, clock=args.clock,
+                            wait_for_subscribers=getattr(args, "wait_for_subscribers", 0.0))
+            n = player.run()
+            time.sleep(0.2)  # let reliable publishers deliver what is still queued
+    sys.stderr.write(f"Played {n} messages from {reader.path}\n")
+    return 0
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    """``info BAG``: the ``ros2 bag info`` summary."""
+    from wheelrail_monitor.bag.info import format_info
+    from wheelrail_monitor.bag.reader import BagReader
+
+    with BagReader(args.bag) as reader:
+        sys.stdout.write(format_info(reader))
+    return 0
+
+
+def cmd_recover(args: argparse.Namespace) -> int:
+    """``recover BAG [-o DIR]``: rebuild index, summary and metadata.yaml of a cut-short bag."""
+    from wheelrail_monitor.bag.recover import recover_bag
+
+    res = recover_bag(args.bag, output=args.output)
+    if res.rewritten:
+        sys.stdout.write(f"Recovered {res.messages} messages on {len(res.topics)} topics into "
+                         f"{res.bag} ({res.dropped_bytes} bytes of an unfinished chunk dropped)\n")
+    else:
+        sys.stdout.write(f"{res.bag} was complete ({res.messages} messages); metadata.yaml rebuilt\n")
+    return 0
+
+

@@ -1,0 +1,184 @@
+"""Rebuild a bag whose recorder was killed (``wheelrail-monitor recover``).
+
+A killed recorder leaves ``DIR/DIR_0.mcap`` without summary and footer and no
+``metadata.yaml``. Every record up to the last complete one is read in file order (whole
+chunks: the header, the schemas and channels, the messages of every finished chunk; a chunk
+cut short is dropped), and the messages are written again through
+:class:`~wheelrail_monitor.bag.writer.BagWriter` with their original schemas, channel
+metadata and times, so the result has chunk and message indexes, statistics, summary and
+``metadata.yaml``. In place, the new file is written next to the damaged one and renamed
+over it only when complete; with ``output`` a new bag directory is made. A complete bag is
+not rewritten in place: only its ``metadata.yaml`` is (re)built, like ``ros2 bag reindex``.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from wheelrail_monitor.bag.metadata import write_metadata
+from wheelrail_monitor.bag.reader import BagReader, _classify
+from wheelrail_monitor.bag.writer import BagWriter
+from wheelrail_monitor.errors import BagError
+
+
+@dataclass(frozen=True)
+class RecoverResult:
+    """What :func:`recover_bag` did.
+
+    Attributes
+    ----------
+    bag : Path
+        The complete bag directory.
+    messages : int
+        Messages in it.
+    topics : dict
+        Topic -> message count.
+    salvaged_bytes, dropped_bytes : int
+        Bytes of the damaged file that were read / left (an unfinished chunk).
+    rewritten : bool
+        Whether the MCAP file was rebuilt (False: it was complete, metadata only).
+    """
+
+    bag: Path
+    messages: int
+    topics: dict[str, int]
+    salvaged_bytes: int
+    dropped_bytes: int
+    rewritten: bool
+
+
+def _records(path: Path, stats: dict[str, int]) -> Iterator[Any]:
+    """Records of ``path`` in file order until the first incomplete one."""
+    from mcap.stream_reader import StreamReader
+
+    with open(path, "rb") as fh:
+        reader = StreamReader(fh, skip_magic=False).records
+        while True:
+            try:
+                rec = next(reader)
+            except StopIteration:
+                break
+            except Exception:  # noqa: BLE001 - truncated or damaged record: stop here
+                break
+            stats["pos"] = fh.tell()
+            yield rec
+
+
+def _bag_file(path: Path) -> tuple[Path, Path]:
+    """(bag directory, its single MCAP file)."""
+    if not path.exists():
+        raise BagError(f"{path}: no such bag (file or directory)")
+    if path.is_file():
+        return path.parent, path
+    files = sorted(path.glob("*.mcap"))
+    if not files:
+        raise BagError(f"{path}: no .mcap file in the bag directory")
+    if len(files) > 1:
+        raise BagError(f"{path}: holds {len(files)} .mcap files; recover one file at a time")
+    return path, files[0]
+
+
+def recover_bag(path: str | os.PathLike[str], *, output: str | os.PathLike[str] | None = None,
+                chunk_size: int | None = None) -> RecoverResult:
+    """Turn a bag cut short by a killed recorder into a complete one.
+
+    Parameters
+    ----------
+    path : path
+        Bag directory or its ``.mcap`` file.
+    output : path, optional
+        Write the recovered bag to this new directory instead of in place.
+    chunk_size : int, optional
+        Chunk size of the rewritten file [bytes] (writer default if None).
+
+    Raises
+    ------
+    BagError
+        No MCAP file, not an MCAP file, or nothing readable (not even the header).
+    """
+    from mcap.records import Channel, DataEnd, Header, Message, Schema
+
+    bag_dir, mcap_path = _bag_file(Path(path))
+    kind = _classify(mcap_path)
+    if kind == "empty":
+        raise BagError(f"{mcap_path}: empty file, nothing to recover")
+    if kind == "magic":
+        raise BagError(f"{mcap_path}: not an MCAP file (bad magic bytes)")
+    size = mcap_path.stat().st_size
+    if kind == "ok" and output is None:
+        with BagReader(mcap_path) as reader:
+            meta = _metadata_of(reader, mcap_path.name)
+        if mcap_path.parent == bag_dir and Path(path).is_dir():
+            write_metadata(bag_dir, meta)
+        return RecoverResult(bag_dir, reader.message_count,
+                             {t: i.message_count for t, i in reader.topics.items()}, size, 0, False)
+
+    kwargs: dict[str, Any] = {} if chunk_size is None else {"chunk_size": chunk_size}
+    if output is not None:
+        writer = BagWriter(output, **kwargs)
+    else:
+        if not Path(path).is_dir():
+            raise BagError(f"{mcap_path}: give the bag directory, or -o DIR for a bare file")
+        writer = BagWriter(bag_dir, create=False, file_name=mcap_path.name,
+                           temp_suffix=".recovering", **kwargs)
+    stats = {"pos": 0}
+    schemas: dict[int, Any] = {}
+    channels: dict[int, Any] = {}
+    declared: set[int] = set()
+    seen_header = False
+    try:
+        for rec in _records(mcap_path, stats):
+            if isinstance(rec, Header):
+                seen_header = True
+            elif isinstance(rec, Schema):
+                schemas[rec.id] = rec
+            elif isinstance(rec, Channel):
+                channels[rec.id] = rec
+            elif isinstance(rec, Message):
+                ch = channels.get(rec.channel_id)
+                if ch is None:
+                    continue
+                if ch.id not in declared:
+                    sc = schemas.get(ch.schema_id)
+                    md = dict(ch.metadata)
+                    writer.add_topic(ch.topic, sc.name if sc else "", serialization_format=ch.message_encoding,
+                                     offered_qos_profiles=md.get("offered_qos_profiles", ""),
+                                     type_hash=md.get("topic_type_hash", ""),
+                                     schema=(sc.encoding, bytes(sc.data)) if sc else ("", b""))
+                    declared.add(ch.id)
+                writer.write(ch.topic, rec.data, rec.log_time, rec.publish_time, rec.sequence)
+            elif isinstance(rec, DataEnd):
+                break
+        if not seen_header:
+            raise BagError(f"{mcap_path}: no readable MCAP header, nothing to recover")
+        # channels declared in the file but without a surviving message are kept too
+        for ch in channels.values():
+            if ch.id not in declared:
+                sc = schemas.get(ch.schema_id)
+                md = dict(ch.metadata)
+                writer.add_topic(ch.topic, sc.name if sc else "", serialization_format=ch.message_encoding,
+                                 offered_qos_profiles=md.get("offered_qos_profiles", ""),
+                                 type_hash=md.get("topic_type_hash", ""),
+                                 schema=(sc.encoding, bytes(sc.data)) if sc else ("", b""))
+    except BaseException:
+        writer.abort()
+        raise
+    counts = writer.counts()
+    result_dir = writer.close()
+    return RecoverResult(result_dir, sum(counts.values()), counts, stats["pos"],
+                         max(0, size - stats["pos"]) if kind != "ok" else 0, True)
+
+
+def _metadata_of(reader: BagReader, file_name: str) -> Any:
+    from wheelrail_monitor.bag.metadata import BagMetadata
+
+    return BagMetadata(
+        starting_time=reader.start_time, duration=reader.duration,
+        message_count=reader.message_count, topics=tuple(reader.topics.values()),
+        relative_file_paths=(file_name,), ros_distro=reader.ros_distro or "jazzy")
+
+
