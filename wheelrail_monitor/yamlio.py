@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import re
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -19,6 +20,7 @@ from wheelrail_monitor.errors import ConfigError
 
 __all__ = [
     "load_yaml",
+    "parse_yaml",
     "check_keys",
     "require_mapping",
     "get_float",
@@ -27,6 +29,39 @@ __all__ = [
     "get_str",
     "did_you_mean",
 ]
+
+
+class _Loader(yaml.SafeLoader):
+    """SafeLoader that also reads ``1e6`` / ``8.0e6`` as floats (YAML 1.2 style).
+
+    PyYAML follows YAML 1.1, where an exponent needs a dot and a sign (``8.0e+6``); a user
+    writing ``8.0e6`` would otherwise get the string ``'8.0e6'``.
+    """
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(
+        r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+        |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+        |\.[0-9_]+(?:[eE][-+][0-9]+)?
+        |[-+]?\.(?:inf|Inf|INF)
+        |\.(?:nan|NaN|NAN))$""",
+        re.X,
+    ),
+    list("-+0123456789."),
+)
+
+
+def parse_yaml(text: str, *, name: str = "<string>", error: type[ConfigError] = ConfigError) -> Any:
+    """Parse YAML text safely (nothing in it is ever executed); errors name ``name``."""
+    try:
+        return yaml.load(text, Loader=_Loader)  # noqa: S506 - _Loader is a SafeLoader
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise error(f"{name}: malformed YAML{where}: {problem}") from None
 
 
 def load_yaml(path: str | Path, *, error: type[ConfigError] = ConfigError) -> Any:
@@ -46,13 +81,7 @@ def load_yaml(path: str | Path, *, error: type[ConfigError] = ConfigError) -> An
         raise error(f"{p}: is a directory, expected a YAML file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise error(f"{p}: cannot read: {exc}") from None
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise error(f"{p}: malformed YAML{where}: {problem}") from None
+    return parse_yaml(text, name=str(p), error=error)
 
 
 def did_you_mean(word: str, choices: Iterable[str]) -> str:

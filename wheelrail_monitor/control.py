@@ -1,0 +1,292 @@
+"""PI traction controller that finds and holds the saturation region of an unknown creep curve.
+
+The fuzzy estimator reads the tractive torque as an input (Table 2, column T); the torque is
+an honest measure of the adhesion level only when the wheelset works at the top of its
+creep curve. This controller gets there without knowing the curve.
+
+Design
+------
+Inner loop: **PI on creepage.** The measured creepage ``s = (r0 (omega_R + omega_L)/2 - v) / v``
+follows a reference ``s_ref`` through a PI law ``T = Kp e + Ki int(e)``. Near the peak the
+wheel spin dynamics are an integrator ``ds/dt ~ r0 / (I v) (T - r0 F)``, so the gains are
+scheduled with speed, ``Kp = wc I v / r0``, ``Ki = wi Kp``, for a crossover ``wc`` (default
+40 rad/s) well above the unstable pole of the falling region (``r0^2 W |dmu/ds| / (I v)``,
+about 15 rad/s on dry rail at 30 m/s). Torque limit ``[0, max_torque]`` with conditional
+integration (anti-windup: the integrator stops while the output is clamped), and a torque
+rate limit on rising torque (default 150 kN m/s); torque may fall ten times faster
+(``cut_rate``), as wheel-slip protection of traction drives does, so a sudden loss of adhesion
+becomes a short creep excursion rather than a macro-slip that takes seconds to recover.
+
+Outer loop: **peak seeking on an adhesion observer.** The used adhesion is observed from the
+drive side only, ``mu_hat = (T - I dw/dt) / (W r0)`` (``w`` the mean wheel speed, its derivative
+through a first-order filter). States:
+
+* ``SEEK``: ``s_ref`` ramps up at ``ramp_rate`` (default 8 %/s of creepage; lower at low
+  adhesion and high speed, see :meth:`TractionController._rate_cap`) while the maximum of
+  ``mu_hat`` and the creepage where it occurred are tracked. When ``mu_hat`` has fallen a
+  relative ``drop`` (default 0.4 %) below its maximum, the wheelset is just past the peak:
+  go to ``HOLD`` with the creepage of the maximum as target.
+* ``HOLD``: ``s_ref`` slews to the target at ``slew_rate`` and stays; once the creepage follows
+  it, ``settle_time`` has passed and the observer is quiet (inertial torque and filter lag
+  below a quarter of the change threshold), the low-passed ``mu_hat`` is taken as the held value and
+  compared with it from then on. A change of more than ``change``
+  (default 4 %) that lasts ``change_time`` (default 50 ms) means a new rail condition: go to
+  ``BACKOFF``.
+* ``BACKOFF``: ``s_ref`` slews down to ``restart_fraction`` (default 50 %) of the held creepage
+  (or of the creepage at the change, if lower) and waits until the creepage follows it, then ``SEEK`` starts again, so that a lower or a higher peak is approached from
+  its rising side. Slewing instead of stepping ``s_ref`` keeps the torque from collapsing to
+  zero on every mode change (which at 3 % adhesion is less than one PI step).
+
+So the operating point never goes further into the falling region than the drop tolerance
+plus the observer delay times the ramp rate (a few tenths of a percent of creepage), and the
+torque in ``HOLD`` is within about the drop tolerance of ``mu_peak W r0``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+
+from wheelrail_monitor.params import WheelsetParams
+
+__all__ = ["PiTuning", "TractionController", "Mode"]
+
+
+class Mode(Enum):
+    """Phase of the peak seeker."""
+
+    SEEK = "seek"
+    HOLD = "hold"
+    BACKOFF = "backoff"
+
+
+@dataclass(frozen=True, slots=True)
+class PiTuning:
+    """Tuning of :class:`TractionController` (all keyword arguments, units SI).
+
+    Attributes
+    ----------
+    crossover : float
+        Creep-loop crossover wc [rad/s].
+    integral_corner : float
+        wi = Ki / Kp [rad/s].
+    rate_limit : float
+        Maximum rate of rising torque [N m/s].
+    cut_rate : float
+        Maximum rate of falling torque [N m/s].
+    ramp_rate : float
+        Creepage ramp of SEEK [1/s] (0.08 = 8 % creepage per second).
+    drop : float
+        Relative fall of mu_hat below its maximum that ends SEEK [-].
+    change : float
+        Relative change of mu_hat in HOLD that restarts SEEK [-].
+    change_time : float
+        How long the change must last [s].
+    restart_fraction : float
+        SEEK restarts from this fraction of the current creepage [-].
+    slew_rate : float
+        Rate at which s_ref moves to a HOLD or BACKOFF target [1/s].
+    settle_time : float
+        Time after entering HOLD before the change detector is armed [s].
+    mu_filter_tau : float
+        Time constant of the low-pass on mu_hat used by the change detector [s].
+    observer_tau : float
+        Time constant of the wheel-acceleration filter of the observer [s].
+    max_creep : float
+        Creepage reference limit [-].
+    track_tolerance : float
+        BACKOFF ends only when the creepage is within this of s_ref [-].
+    seek_blank : float
+        After a restart, SEEK ignores mu_hat for this long (start-of-ramp transient) [s].
+    """
+
+    crossover: float = 40.0
+    integral_corner: float = 8.0
+    rate_limit: float = 150.0e3
+    cut_rate: float = 1.5e6
+    ramp_rate: float = 0.08
+    drop: float = 0.004
+    change: float = 0.04
+    change_time: float = 0.05
+    restart_fraction: float = 0.5
+    slew_rate: float = 1.0
+    settle_time: float = 0.15
+    mu_filter_tau: float = 0.03
+    observer_tau: float = 0.01
+    max_creep: float = 0.15
+    track_tolerance: float = 0.003
+    seek_blank: float = 0.05
+
+    def __post_init__(self) -> None:
+        for name in ("crossover", "integral_corner", "rate_limit", "cut_rate", "ramp_rate", "drop", "change",
+                     "observer_tau", "max_creep", "slew_rate", "mu_filter_tau", "track_tolerance"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"PiTuning.{name} must be a positive number, got {v!r}")
+        if not 0.0 < self.restart_fraction < 1.0:
+            raise ValueError(f"PiTuning.restart_fraction must be in (0, 1), got {self.restart_fraction!r}")
+        for name in ("change_time", "settle_time"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"PiTuning.{name} must be >= 0, got {getattr(self, name)!r}")
+
+
+class TractionController:
+    """Creep PI with a peak-seeking reference (see module docstring).
+
+    Parameters
+    ----------
+    params : WheelsetParams
+        Wheelset parameters (inertias, radius, axle load, torque limit).
+    tuning : PiTuning, keyword-only
+        Controller tuning.
+
+    Notes
+    -----
+    Call :meth:`update` once per sample, with the sample time and the measured speeds; it
+    returns the torque to apply until the next sample. Time must increase; a repeated or
+    backward time returns the previous torque unchanged.
+    """
+
+    def __init__(self, params: WheelsetParams, *, tuning: PiTuning | None = None) -> None:
+        self.p = params
+        self.tuning = tuning or PiTuning()
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the initial state (no torque, SEEK from zero creepage)."""
+        self.mode = Mode.SEEK
+        self.torque = 0.0
+        self.s_ref = 0.0
+        self.integral = 0.0
+        self.mu_hat = 0.0
+        self.mu_max = -1.0
+        self.s_at_max = 0.0
+        self.mu_hold = 0.0
+        self.mu_filt = 0.0
+        self.s_target = 0.0
+        self._hold_since = 0.0
+        self._armed = False
+        self._seek_since = 0.0
+        self._v = 1.0
+        self._t: float | None = None
+        self._w: float | None = None
+        self._wdot = 0.0
+        self._change_since: float | None = None
+
+    def update(self, t: float, omega_R: float, omega_L: float, speed: float) -> float:
+        """One control step.
+
+        Parameters
+        ----------
+        t : float
+            Sample time [s].
+        omega_R, omega_L : float
+            Wheel angular velocities [rad/s].
+        speed : float
+            Vehicle speed [m/s].
+
+        Returns
+        -------
+        float
+            Torque command [N m], in ``[0, max_torque]``.
+        """
+        p, k = self.p, self.tuning
+        w = 0.5 * (omega_R + omega_L)
+        if self._t is None or self._w is None:
+            self._t, self._w = t, w
+            return self.torque
+        dt = t - self._t
+        if not dt > 0.0:
+            return self.torque
+        v = max(speed, 1.0)
+        self._v = v
+        creep = (p.r0 * w - v) / v
+
+        # Adhesion observer from the drive side.
+        a = dt / (k.observer_tau + dt)
+        self._wdot += a * ((w - self._w) / dt - self._wdot)
+        inertia = p.I_R + p.I_L
+        self.mu_hat = (self.torque - inertia * self._wdot) / (p.axle_load * p.r0)
+        self.mu_filt += dt / (k.mu_filter_tau + dt) * (self.mu_hat - self.mu_filt)
+        self._t, self._w = t, w
+
+        self._seek_or_hold(t, dt, creep)
+
+        # Creep PI, gains scheduled with speed.
+        kp = k.crossover * inertia * v / p.r0
+        ki = k.integral_corner * kp
+        e = self.s_ref - creep
+        raw = kp * e + self.integral + ki * e * dt
+        limited = min(max(raw, 0.0), p.max_torque)
+        limited = min(max(limited, self.torque - k.cut_rate * dt), self.torque + k.rate_limit * dt)
+        if limited == raw or (raw > limited and e < 0) or (raw < limited and e > 0):
+            self.integral += ki * e * dt  # conditional integration (anti-windup)
+        self.torque = limited
+        return limited
+
+    def _rate_cap(self) -> float:
+        """Creepage rate the adhesion can carry [1/s].
+
+        Changing creepage at rate ``r`` takes a torque of ``I v r / r0`` on top of the adhesion
+        torque; at low adhesion and high speed that is more than the adhesion torque itself.
+        The rates are capped so that it stays below half of ``mu_hat W r0``.
+        """
+        p = self.p
+        mu = max(self.mu_hat, 0.02)
+        return 0.5 * mu * p.axle_load * p.r0 * p.r0 / ((p.I_R + p.I_L) * self._v)
+
+    def _slew(self, dt: float) -> bool:
+        """Move s_ref toward s_target at the slew rate; True once there."""
+        step = min(self.tuning.slew_rate, self._rate_cap()) * dt
+        d = self.s_target - self.s_ref
+        if abs(d) <= step:
+            self.s_ref = self.s_target
+            return True
+        self.s_ref += step if d > 0 else -step
+        return False
+
+    def _seek_or_hold(self, t: float, dt: float, creep: float) -> None:
+        k = self.tuning
+        mu = self.mu_hat
+        if self.mode is Mode.SEEK:
+            self.s_ref = min(self.s_ref + min(k.ramp_rate, self._rate_cap()) * dt, k.max_creep)
+            if t - self._seek_since < k.seek_blank:
+                return  # let the start-of-ramp transient pass before tracking the maximum
+            if mu > self.mu_max:
+                self.mu_max, self.s_at_max = mu, creep
+            elif self.mu_max > 0 and mu < self.mu_max * (1.0 - k.drop):
+                self.mode = Mode.HOLD
+                self.s_target = self.s_at_max
+                self.mu_hold = self.mu_max
+                self._hold_since = t
+                self._armed = False
+                self._change_since = None
+            return
+        if self.mode is Mode.BACKOFF:
+            # Wait until the wheelset follows the reference again (after a slip excursion).
+            if self._slew(dt) and creep <= self.s_ref + k.track_tolerance:
+                self.mode = Mode.SEEK
+                self._seek_since = t
+                self.mu_max, self.s_at_max = -1.0, self.s_ref
+            return
+        # HOLD: reach the target, settle, take the held adhesion, then watch for a change.
+        there = self._slew(dt)
+        if not self._armed:
+            inertial = abs(self.mu_hat - self.torque / (self.p.axle_load * self.p.r0))
+            if (there and abs(creep - self.s_ref) <= k.track_tolerance
+                    and t - self._hold_since >= k.settle_time
+                    and inertial <= 0.25 * k.change * self.mu_filt
+                    and abs(self.mu_hat - self.mu_filt) <= 0.25 * k.change * self.mu_filt):
+                self._armed = True
+                self.mu_hold = self.mu_filt
+            return
+        if abs(self.mu_filt - self.mu_hold) > k.change * self.mu_hold:
+            if self._change_since is None:
+                self._change_since = t
+            elif t - self._change_since >= k.change_time:
+                self.mode = Mode.BACKOFF
+                self.s_target = k.restart_fraction * min(max(creep, 0.0), self.s_at_max)
+                self._change_since = None
+        else:
+            self._change_since = None

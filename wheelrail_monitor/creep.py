@@ -1,0 +1,303 @@
+"""Creep curves: adhesion coefficient as a function of creepage, for any rail condition.
+
+Model
+-----
+Polach's creep-force model (O. Polach, "Creep forces in simulations of traction vehicles
+running on adhesion limit", Wear 258 (2005) 992-1000), which has the three regions the method
+needs: a linear creep region, a saturation region around the peak, and a falling (unstable)
+region beyond it. For one wheel with normal load ``Q`` [N] and total creepage ``s`` [-]::
+
+    F / Q = (2 mu / pi) * ( kA eps / (1 + (kA eps)^2) + atan(kS eps) )          (Polach eq. 9)
+    eps   = c_s * s / mu                                                          (gradient of tangential stress)
+    mu    = mu0 * ((1 - A) exp(-B w) + A)                                         (Polach eq. 10)
+
+with ``c_s = (2/3) C pi a^2 b / Q`` the contact stiffness per unit creepage (dimensionless) and
+``w`` the slip velocity.
+
+Choices (gaps the paper leaves; see ``docs/model.md``)
+-------------------------------------------------------
+* **Curves are functions of creepage only.** The paper's Figs. 1-2 draw adhesion against
+  creep and give each condition one peak value. Polach's friction decay is a function of the
+  slip velocity ``w = s v``; we evaluate it at a fixed reference speed ``V_REF = 30 m/s``
+  (``w = s * V_REF``), so that a rail condition has the same peak adhesion at every running
+  speed. The curve shape then does not change with speed; the lateral dynamics still do
+  (speed enters A of eq. 2).
+* **Any peak from one number.** Polach's two published parameter sets (dry: mu0 = 0.55,
+  kA = 1.00, kS = 0.40, A = 0.40, B = 0.60 s/m; wet: mu0 = 0.30, kA = 0.30, kS = 0.10,
+  A = 0.40, B = 0.20 s/m) are blended linearly in (kA, kS, A, B) by where the requested peak
+  lies between the wet and dry peaks (clamped outside), and mu0 is then solved (Brent) so
+  that the peak of the curve equals the requested ``peak_adhesion`` exactly. Low peaks
+  (leaves, oil) therefore keep the wet shape, high peaks the dry shape.
+* **Combined slip.** Longitudinal and lateral creepages combine into ``s = hypot(sx, sy)``;
+  the force acts along the creepage direction, ``Fx = F sx / s``, ``Fy = F sy / s``
+  (Polach 2005, section 2; spin neglected, as eq. 2 of the paper does).
+* ``c_s`` default 141: from Kalker's linear theory for the wheel load and contact of
+  ``config/wheelset.yaml`` (``c_s = (pi/4) G a b C11 / Q`` with G = 80 GPa, a = b = 5.5 mm,
+  C11 = 4.12, Q = 55 kN), see ``docs/model.md``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import brentq, minimize_scalar
+
+from wheelrail_monitor.errors import ConfigError
+from wheelrail_monitor.yamlio import check_keys, get_float, require_mapping
+
+__all__ = [
+    "V_REF",
+    "PEAK_MIN",
+    "PEAK_MAX",
+    "PolachParams",
+    "DRY",
+    "WET",
+    "CreepCurve",
+    "curve_from_peak",
+    "builtin_curves",
+    "BUILTIN_PEAKS",
+    "curves_from_mapping",
+    "describe",
+]
+
+#: Reference speed [m/s] at which Polach's slip-velocity decay is evaluated (w = s * V_REF).
+V_REF: float = 30.0
+#: Range of peak adhesion coefficients a curve may be built for.
+PEAK_MIN: float = 0.02
+PEAK_MAX: float = 0.45
+#: Default contact stiffness per unit creepage c_s = (2/3) C pi a^2 b / Q (see module doc).
+C_S_DEFAULT: float = 141.0
+
+
+@dataclass(frozen=True, slots=True)
+class PolachParams:
+    """Shape parameters of Polach's model.
+
+    Attributes
+    ----------
+    mu0 : float
+        Maximum friction coefficient at zero slip velocity [-].
+    kA, kS : float
+        Reduction factors in the area of adhesion and of slip [-].
+    A : float
+        Ratio of limit friction at infinite slip velocity to mu0 [-].
+    B : float
+        Exponential friction decrease rate [s/m].
+    """
+
+    mu0: float
+    kA: float
+    kS: float
+    A: float
+    B: float
+
+
+#: Polach (2005), Table 2 / Fig. 6: dry rail.
+DRY = PolachParams(mu0=0.55, kA=1.00, kS=0.40, A=0.40, B=0.60)
+#: Polach (2005), Table 2 / Fig. 6: wet rail.
+WET = PolachParams(mu0=0.30, kA=0.30, kS=0.10, A=0.40, B=0.20)
+
+#: The paper's curves and their peak adhesion (CONTRACT section 4).
+BUILTIN_PEAKS: dict[str, float] = {
+    "C_A": 0.40,
+    "C_E": 0.35,
+    "C_F": 0.25,
+    "C_B": 0.20,
+    "C_G": 0.15,
+    "C_C": 0.10,
+    "C_D": 0.05,
+    "C_H": 0.03,
+    "C_L": 0.03,
+}
+
+
+def _force_ratio(s: float, p: PolachParams, c_s: float) -> float:
+    """F/Q for total creepage ``s >= 0`` (Polach eq. 9-10, creep-only decay)."""
+    mu = p.mu0 * ((1.0 - p.A) * math.exp(-p.B * s * V_REF) + p.A)
+    eps = c_s * s / mu
+    ka = p.kA * eps
+    return (2.0 * mu / math.pi) * (ka / (1.0 + ka * ka) + math.atan(p.kS * eps))
+
+
+def _peak(p: PolachParams, c_s: float) -> tuple[float, float]:
+    """(peak creepage, peak F/Q) of a parameter set, by a log grid then bounded refinement."""
+    grid = np.logspace(-5, -0.7, 400)
+    vals = [_force_ratio(float(s), p, c_s) for s in grid]
+    i = int(np.argmax(vals))
+    lo = float(grid[max(i - 1, 0)])
+    hi = float(grid[min(i + 1, len(grid) - 1)])
+    res = minimize_scalar(lambda s: -_force_ratio(s, p, c_s), bounds=(lo, hi), method="bounded",
+                          options={"xatol": 1e-10})
+    return float(res.x), -float(res.fun)
+
+
+@dataclass(frozen=True)
+class CreepCurve:
+    """One rail condition: adhesion coefficient versus creepage.
+
+    Build with :func:`curve_from_peak`; the constructor takes already-solved parameters.
+
+    Attributes
+    ----------
+    name : str
+        Curve name (e.g. ``"C_A"``).
+    peak_adhesion : float
+        Requested peak of ``F/Q`` over creepage [-]; the curve attains it within 1e-6.
+    params : PolachParams
+        Solved Polach parameters.
+    c_s : float
+        Contact stiffness per unit creepage [-].
+    peak_creep : float
+        Creepage at the peak [-].
+    """
+
+    name: str
+    peak_adhesion: float
+    params: PolachParams
+    c_s: float = C_S_DEFAULT
+    peak_creep: float = field(default=0.0)
+
+    # -- scalar fast paths used by the simulator (pure float arithmetic) --------------
+    def ratio(self, s: float) -> float:
+        """Adhesion coefficient ``F/Q`` at total creepage ``s >= 0`` [-]."""
+        return _force_ratio(s, self.params, self.c_s)
+
+    def ratio_over_creep(self, s: float) -> float:
+        """``F / (Q s)`` at total creepage ``s >= 0``, finite at ``s = 0`` (the initial slope).
+
+        Written without the division so that combined-slip forces ``Fx = Q sx * this`` are
+        smooth through zero creepage.
+        """
+        p = self.params
+        mu = p.mu0 * ((1.0 - p.A) * math.exp(-p.B * s * V_REF) + p.A)
+        eps = self.c_s * s / mu
+        ka = p.kA * eps
+        ks = p.kS * eps
+        atanc = math.atan(ks) / ks if ks > 1e-8 else 1.0 - ks * ks / 3.0
+        return (2.0 * self.c_s / math.pi) * (p.kA / (1.0 + ka * ka) + p.kS * atanc)
+
+    @property
+    def initial_slope(self) -> float:
+        """d(F/Q)/ds at s = 0 [-]: ``(2/pi) c_s (kA + kS)``."""
+        return 2.0 * self.c_s * (self.params.kA + self.params.kS) / math.pi
+
+    # -- vectorised access --------------------------------------------------------------
+    def adhesion(self, creep: ArrayLike) -> NDArray[np.float64]:
+        """Adhesion coefficient for an array of creepages (sign-symmetric) [-]."""
+        s = np.abs(np.asarray(creep, dtype=float))
+        p = self.params
+        mu = p.mu0 * ((1.0 - p.A) * np.exp(-p.B * s * V_REF) + p.A)
+        eps = self.c_s * s / mu
+        ka = p.kA * eps
+        out = (2.0 * mu / np.pi) * (ka / (1.0 + ka * ka) + np.arctan(p.kS * eps))
+        return np.sign(np.asarray(creep, dtype=float)) * out
+
+    def slope(self, s: float, *, h: float = 1e-7) -> float:
+        """Tangent d(F/Q)/ds at creepage ``s`` (central difference) [-]."""
+        if s < h:
+            return self.initial_slope if s <= 0 else (self.ratio(s + h) - self.ratio(s)) / h
+        return (self.ratio(s + h) - self.ratio(s - h)) / (2.0 * h)
+
+    def creep_at_fraction(self, fraction: float) -> float:
+        """Creepage on the rising side where ``F/Q = fraction * peak`` (0 < fraction <= 1)."""
+        if not 0.0 < fraction <= 1.0:
+            raise ValueError(f"fraction must be in (0, 1], got {fraction}")
+        if fraction == 1.0:
+            return self.peak_creep
+        target = fraction * self.peak_adhesion
+        return float(brentq(lambda s: self.ratio(s) - target, 0.0, self.peak_creep, xtol=1e-12))
+
+
+def _blend(peak: float) -> PolachParams:
+    """Shape for a requested peak: linear blend of WET and DRY between their own peaks."""
+    p_wet = _peak(WET, C_S_DEFAULT)[1]
+    p_dry = _peak(DRY, C_S_DEFAULT)[1]
+    t = min(max((peak - p_wet) / (p_dry - p_wet), 0.0), 1.0)
+
+    def lerp(a: float, b: float) -> float:
+        return a + t * (b - a)
+
+    return PolachParams(mu0=lerp(WET.mu0, DRY.mu0), kA=lerp(WET.kA, DRY.kA), kS=lerp(WET.kS, DRY.kS),
+                        A=lerp(WET.A, DRY.A), B=lerp(WET.B, DRY.B))
+
+
+def curve_from_peak(name: str, peak_adhesion: float, *, c_s: float = C_S_DEFAULT) -> CreepCurve:
+    """Build the creep curve of a rail condition from its peak adhesion alone.
+
+    Parameters
+    ----------
+    name : str
+        Curve name.
+    peak_adhesion : float
+        Peak adhesion coefficient, in [PEAK_MIN, PEAK_MAX] = [0.02, 0.45].
+    c_s : float, keyword-only
+        Contact stiffness per unit creepage [-].
+
+    Raises
+    ------
+    ConfigError
+        If the peak is out of range or not a finite number.
+    """
+    if not isinstance(peak_adhesion, (int, float)) or isinstance(peak_adhesion, bool) \
+            or not math.isfinite(peak_adhesion):
+        raise ConfigError(f"curve '{name}': peak_adhesion must be a number, got {peak_adhesion!r}")
+    if not PEAK_MIN <= peak_adhesion <= PEAK_MAX:
+        raise ConfigError(f"curve '{name}': peak_adhesion = {peak_adhesion!r} is out of range "
+                          f"[{PEAK_MIN}, {PEAK_MAX}]")
+    shape = _blend(float(peak_adhesion))
+
+    def peak_error(mu0: float) -> float:
+        return _peak(PolachParams(mu0, shape.kA, shape.kS, shape.A, shape.B), c_s)[1] - peak_adhesion
+
+    mu0 = float(brentq(peak_error, 0.2 * peak_adhesion, 5.0 * peak_adhesion, xtol=1e-12))
+    params = PolachParams(mu0, shape.kA, shape.kS, shape.A, shape.B)
+    s_peak, _ = _peak(params, c_s)
+    return CreepCurve(name=name, peak_adhesion=float(peak_adhesion), params=params, c_s=c_s,
+                      peak_creep=s_peak)
+
+
+_BUILTIN_CACHE: dict[str, CreepCurve] = {}
+
+
+def builtin_curves() -> dict[str, CreepCurve]:
+    """The paper's curves C_A ... C_H, C_L (peaks in :data:`BUILTIN_PEAKS`), built once."""
+    if not _BUILTIN_CACHE:
+        for name, peak in BUILTIN_PEAKS.items():
+            _BUILTIN_CACHE[name] = curve_from_peak(name, peak)
+    return dict(_BUILTIN_CACHE)
+
+
+_CURVE_KEYS = ("peak_adhesion", "c_s")
+
+
+def curves_from_mapping(mapping: Any, *, where: str = "curves") -> dict[str, CreepCurve]:
+    """Parse the ``curves:`` section of a scenario (name -> {peak_adhesion, [c_s]}).
+
+    A curve needs only ``peak_adhesion``; ``c_s`` (contact stiffness per unit creepage) is the
+    one optional shape key. Names must not shadow a built-in curve.
+    """
+    m = require_mapping(mapping, where)
+    out: dict[str, CreepCurve] = {}
+    for name, spec in m.items():
+        key = f"{where}.{name}"
+        if name in BUILTIN_PEAKS:
+            raise ConfigError(f"'{key}': a built-in curve of that name exists; choose another name")
+        spec_m = require_mapping(spec, key)
+        check_keys(spec_m, _CURVE_KEYS, key)
+        peak = get_float(spec_m, "peak_adhesion", None, key, lo=PEAK_MIN, hi=PEAK_MAX)
+        c_s = get_float(spec_m, "c_s", C_S_DEFAULT, key, lo=1.0, hi=1e4)
+        out[name] = curve_from_peak(name, peak, c_s=c_s)
+    return out
+
+
+def describe(curves: Mapping[str, CreepCurve]) -> str:
+    """A small text table of curves (name, peak, peak creepage, initial slope)."""
+    lines = [f"{'curve':<10} {'peak':>6} {'s_peak %':>9} {'slope0':>8}"]
+    for c in curves.values():
+        lines.append(f"{c.name:<10} {c.peak_adhesion:>6.3f} {100 * c.peak_creep:>9.3f} {c.initial_slope:>8.1f}")
+    return "\n".join(lines)
