@@ -58,6 +58,7 @@ __all__ = [
     "FuzzyEngine",
     "build_skfuzzy",
     "skfuzzy_compute",
+    "skfuzzy_compute_batch",
 ]
 
 #: Membership function kinds and their parameter counts.
@@ -667,6 +668,10 @@ class FuzzyEngine:
             self._fall_rev.append(fall[::-1].copy())
         nz = y > 0
         self._support = [(int(np.argmax(nz[k])), int(self._m - np.argmax(nz[k, ::-1]))) for k in range(self._k)]
+        # Segments each term touches (non-zero at one end at least); if no segment is touched
+        # by two terms, the knots of different terms never share a segment (fast path).
+        touch = nz[:, :-1] | nz[:, 1:]
+        self._disjoint = bool(np.all(touch.sum(axis=0) <= 1))
         # Rules grouped by consequent, for the cut aggregation.
         self._by_term: list[list[int]] = [[] for _ in range(self._k)]
         for ri, (_, k, _) in enumerate(self._rules):
@@ -902,6 +907,66 @@ class FuzzyEngine:
         return cuts
 
     def _batch_defuzz(self, cuts: FloatArray) -> FloatArray:
+        out = np.full(cuts.shape[0], np.nan)
+        live = np.nonzero(cuts.max(axis=1) > 0.0)[0]
+        if live.size:
+            c = cuts[live]
+            out[live] = self._defuzz_disjoint(c) if self._disjoint else self._defuzz_general(c)
+        return out
+
+    def _crossings(self, k: int, c: FloatArray) -> list[tuple[FloatArray, FloatArray, FloatArray]]:
+        """Where output term ``k`` crosses each cut ``c`` (all ``0 < c <= max``), as skfuzzy finds it.
+
+        Returns ``(index into c, segment, fraction along the segment)`` for the rising and the
+        falling crossing (a side is left out where the cut is reached at the grid end).
+        """
+        yk, m = self._y[k], self._m
+        res = []
+        lo = np.searchsorted(self._rise[k], c, side="left")
+        ok = np.nonzero(lo >= 1)[0]
+        i = lo[ok] - 1
+        res.append((ok, i, (c[ok] - yk[i]) / (yk[i + 1] - yk[i])))
+        fall = self._fall_rev[k]
+        hi = int(self._peak_hi[k]) + (fall.size - np.searchsorted(fall, c, side="left")) - 1
+        ok = np.nonzero(hi <= m - 2)[0]
+        i = hi[ok]
+        res.append((ok, i, (c[ok] - yk[i]) / (yk[i + 1] - yk[i])))
+        return res
+
+    def _defuzz_disjoint(self, cuts: FloatArray) -> FloatArray:
+        """Centroid when no grid segment is touched by two output terms (rows all live)."""
+        n = cuts.shape[0]
+        x, y = self._x, self._y
+        area = np.zeros(n)
+        moment = np.zeros(n)
+        for k in range(self._k):
+            ck = cuts[:, k]
+            rows = np.nonzero(ck > 0.0)[0]
+            if rows.size == 0:
+                continue
+            cr = ck[rows]
+            a, b = self._support[k]
+            gk = np.minimum(cr[:, None], y[k, a:b])
+            area[rows] += gk @ self._wa[a:b]
+            moment[rows] += gk @ self._wm[a:b]
+            sel = np.nonzero(cr <= self._ymax[k])[0]
+            cs = cr[sel]
+            for idx, i, f in self._crossings(k, cs):
+                r = rows[sel[idx]]
+                cc = cs[idx]
+                x0, x1 = x[i], x[i + 1]
+                g0, g1 = np.minimum(cc, y[k, i]), np.minimum(cc, y[k, i + 1])
+                px = x0 + f * (x1 - x0)
+                fp = np.minimum(cc, y[k, i] + f * (y[k, i + 1] - y[k, i]))
+                a1, m1 = _piece(x0, g0, px, fp)
+                a2, m2 = _piece(px, fp, x1, g1)
+                a3, m3 = _piece(x0, g0, x1, g1)
+                area[r] += a1 + a2 - a3
+                moment[r] += m1 + m2 - m3
+        return moment / np.maximum(area, _EPS)
+
+    def _defuzz_general(self, cuts: FloatArray) -> FloatArray:
+        """Centroid for any unimodal output terms: knots sorted per row (rows all live)."""
         n = cuts.shape[0]
         x, y, m = self._x, self._y, self._m
         g = np.zeros((n, m))
@@ -921,25 +986,11 @@ class FuzzyEngine:
             act = np.nonzero((c > 0.0) & (c <= self._ymax[k]))[0]
             if act.size == 0:
                 continue
-            ca = c[act]
-            yk = y[k]
-            lo = np.searchsorted(self._rise[k], ca, side="left")
-            ok = lo >= 1
-            i = lo[ok] - 1
-            rows = act[ok]
-            f = (ca[ok] - yk[i]) / (yk[i + 1] - yk[i])
-            key[rows, 2 * k] = 2.0 * i + f
-            seg[rows, 2 * k] = i
-            frac[rows, 2 * k] = f
-            fall = self._fall_rev[k]
-            hi = int(self._peak_hi[k]) + (fall.size - np.searchsorted(fall, ca, side="left")) - 1
-            ok = hi <= m - 2
-            i = hi[ok]
-            rows = act[ok]
-            f = (ca[ok] - yk[i]) / (yk[i + 1] - yk[i])
-            key[rows, 2 * k + 1] = 2.0 * i + f
-            seg[rows, 2 * k + 1] = i
-            frac[rows, 2 * k + 1] = f
+            for side, (idx, i, f) in enumerate(self._crossings(k, c[act])):
+                rows = act[idx]
+                key[rows, 2 * k + side] = 2.0 * i + f
+                seg[rows, 2 * k + side] = i
+                frac[rows, 2 * k + side] = f
         order = np.argsort(key, axis=1)
         key = np.take_along_axis(key, order, axis=1)
         valid = np.isfinite(key)
@@ -972,9 +1023,7 @@ class FuzzyEngine:
             a3, m3 = _piece(x[ls], g[lr, ls], x[ls + 1], g[lr, ls + 1])
             area += np.bincount(rr, weights=da, minlength=n) + np.bincount(lr, weights=a2 - a3, minlength=n)
             moment += np.bincount(rr, weights=dm, minlength=n) + np.bincount(lr, weights=m2 - m3, minlength=n)
-        out = moment / np.maximum(area, _EPS)
-        out[~np.any(cuts > 0.0, axis=1)] = np.nan
-        return out
+        return moment / np.maximum(area, _EPS)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -1038,3 +1087,53 @@ def skfuzzy_compute(sim: ControlSystemSimulation, inputs: Mapping[str, float]) -
     label = next(iter(sim.ctrl.consequents)).label
     out = sim.output.get(label)
     return math.nan if out is None else float(out)
+
+
+def skfuzzy_compute_batch(sim: ControlSystemSimulation, inputs: Mapping[str, npt.ArrayLike]) -> FloatArray:
+    """Evaluate a :func:`build_skfuzzy` simulation on ``N`` samples with skfuzzy's array mode.
+
+    skfuzzy fuzzifies and fires the rules on whole arrays, then defuzzifies element by element
+    (``CrispValueCalculator.find_memberships_nd`` + ``skfuzzy.defuzz``). Its array mode gives up
+    on the whole batch when one element has an empty output membership; this function then
+    repeats skfuzzy's per-element step itself, so that each such element is NaN (as
+    :func:`skfuzzy_compute` gives for it) and every other element keeps its value. Falls back to
+    :func:`skfuzzy_compute` per sample when an output term has no rule (skfuzzy's array mode
+    cannot handle that).
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape ``(N,)``.
+    """
+    from skfuzzy import defuzz
+    from skfuzzy.control.controlsystem import CrispValueCalculator
+    from skfuzzy.defuzzify import EmptyMembershipError
+
+    keys = list(inputs)
+    cols = np.broadcast_arrays(*[np.atleast_1d(np.asarray(inputs[k], dtype=np.float64)) for k in keys])
+    arrs = {k: np.array(c, dtype=np.float64) for k, c in zip(keys, cols)}
+    n = cols[0].shape[0]
+    cons = next(iter(sim.ctrl.consequents))
+    ruled = {c.term.label for r in sim.ctrl.rules for c in r.consequent}
+    if set(cons.terms) - ruled:
+        return np.array([skfuzzy_compute(sim, {k: a[i] for k, a in arrs.items()}) for i in range(n)])
+    used = {a.label for a in sim.ctrl.antecedents}
+    for k, a in arrs.items():
+        if k in used:
+            sim.input[k] = a
+    try:
+        sim.compute()
+    except EmptyMembershipError:
+        pass  # some element has no output: redo the per-element step below
+    else:
+        if cons.label in sim.output:
+            return np.asarray(sim.output[cons.label], dtype=np.float64).reshape(n)
+    calc = CrispValueCalculator(cons, sim)
+    out = np.empty(n)
+    for i in range(n):
+        universe, mf = calc.find_memberships_nd((i,))
+        try:
+            out[i] = defuzz(universe, mf, cons.defuzzify_method)
+        except EmptyMembershipError:
+            out[i] = math.nan
+    return out
