@@ -97,6 +97,8 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--exclude", metavar="REGEX", help="topics matching this are not recorded")
     rec.add_argument("--duration", type=_positive, metavar="S")
     rec.add_argument("--force", action="store_true")
+    rec.add_argument("--chunk-size", type=int, default=1024 * 1024, metavar="BYTES",
+                     help="uncompressed MCAP chunk size; a killed recorder loses at most one chunk")
 
     pl = sub.add_parser("play", help="publish a bag's messages with their recorded timing")
     pl.add_argument("bag")

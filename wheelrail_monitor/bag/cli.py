@@ -63,7 +63,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     from rclpy.executors import SingleThreadedExecutor
 
     from wheelrail_monitor.bag.recorder import Recorder
-    from wheelrail_monitor.bag.writer import BagWriter
+    from wheelrail_monitor.bag.writer import DEFAULT_CHUNK_SIZE, BagWriter
 
     if not args.topics and not args.all:
         raise ConfigError("record: give --topics T ... or --all")
@@ -73,7 +73,8 @@ def cmd_record(args: argparse.Namespace) -> int:
         except re.error as exc:
             raise ConfigError(f"record: invalid --exclude regular expression {args.exclude!r}: {exc}") from None
     stop = threading.Event()
-    writer = BagWriter(args.output, force=args.force)
+    writer = BagWriter(args.output, force=args.force,
+                       chunk_size=getattr(args, "chunk_size", None) or DEFAULT_CHUNK_SIZE)
     recorder = None
     try:
         with _stop_on_signals(stop.set), _ros(RECORDER_NODE) as node:
