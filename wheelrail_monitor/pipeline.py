@@ -1,0 +1,318 @@
+"""The estimator as a whole, without ROS: lockstep (sample by sample) and batch.
+
+``IMU (yaw rate, lateral acceleration) + speed -> Kalman bank -> residuals E_i``
+``-> sliding RMS over dT -> normalised r_i (eq. 4)``
+``+ torque ratio T / (W r0), averaged over the last ``torque_window`` -> Mamdani FIS -> adhesion``
+
+The estimate is produced every ``decimation`` IMU samples (``output_rate``, default 20 Hz,
+CONTRACT: 10 Hz or faster). :class:`Estimator` is the reference the ROS graph reproduces
+node by node; :func:`estimate_batch` computes the same numbers from whole arrays (vectorised
+where the maths allows) for ``analyze``; :func:`run_lockstep` runs simulator, traction
+controller and estimator in lockstep.
+
+Choices (see ``docs/estimator.md``): the torque input is the mean torque ratio over the last
+``torque_window`` seconds (default 0.25 s), short against the residual window so that a change
+of rail condition reaches the FIS as soon as the traction controller has found the new peak;
+an estimate is *valid* once a whole residual window has been seen since the start (or the last
+reset), the speed is above the filters' minimum and some rule fired.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from wheelrail_monitor.control import PiTuning, TractionController
+from wheelrail_monitor.fis import FisDefinition, FuzzyEngine, load_fis
+from wheelrail_monitor.imu import ImuModel
+from wheelrail_monitor.kalman import BankConfig, KalmanBank
+from wheelrail_monitor.params import WheelsetParams
+from wheelrail_monitor.scenario import Scenario
+from wheelrail_monitor.simulate import Simulator
+from wheelrail_monitor.window import SlidingRms, normalise, windowed_rms
+
+__all__ = [
+    "EstimatorConfig",
+    "Estimate",
+    "Estimator",
+    "BatchResult",
+    "estimate_batch",
+    "run_lockstep",
+    "settling_time",
+    "segment_summary",
+]
+
+RESIDUAL_INPUTS = ("r1", "r2", "r3", "r4")
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Tuning of the estimation chain (keyword arguments).
+
+    Attributes
+    ----------
+    window : float
+        Residual RMS window dT [s] (eq. 4).
+    torque_window : float
+        Averaging window of the torque input [s].
+    output_rate : float
+        Estimate rate [Hz]; the IMU rate must be a multiple of it.
+    bank : BankConfig
+        Kalman bank tuning.
+    """
+
+    window: float = 1.0
+    torque_window: float = 0.25
+    output_rate: float = 20.0
+    bank: BankConfig = field(default_factory=BankConfig)
+
+    def __post_init__(self) -> None:
+        for name in ("window", "torque_window", "output_rate"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"EstimatorConfig.{name} must be a positive number, got {v!r}")
+
+    def samples(self, rate: float) -> tuple[int, int, int]:
+        """(residual window, torque window, decimation) in IMU samples at ``rate`` [Hz]."""
+        dec = rate / self.output_rate
+        if abs(dec - round(dec)) > 1e-9 or round(dec) < 1:
+            raise ValueError(f"IMU rate {rate:g} Hz is not a multiple of the output rate {self.output_rate:g} Hz")
+        return max(1, round(self.window * rate)), max(1, round(self.torque_window * rate)), int(round(dec))
+
+
+class Estimate(NamedTuple):
+    """One output of the estimator.
+
+    Attributes
+    ----------
+    t : float
+        Time of the last IMU sample it used [s].
+    adhesion : float
+        Estimated adhesion level (fraction); NaN when no rule fired.
+    level : float
+        Raw FIS output (0-100).
+    residuals : tuple of float
+        Normalised windowed residuals r1..r4.
+    torque_ratio : float
+        Averaged torque input T / (W r0).
+    valid : bool
+        See module docstring.
+    """
+
+    t: float
+    adhesion: float
+    level: float
+    residuals: tuple[float, ...]
+    torque_ratio: float
+    valid: bool
+
+
+class Estimator:
+    """Online estimator: push one IMU sample (with speed and torque) at a time.
+
+    Parameters
+    ----------
+    params : WheelsetParams
+        Wheelset parameters.
+    imu : ImuModel
+        IMU rate and noise (the filters' measurement noise).
+    fis : FisDefinition, keyword-only
+        Fuzzy system (default ``config/fis.yaml``).
+    config : EstimatorConfig, keyword-only
+        Tuning.
+    """
+
+    def __init__(self, params: WheelsetParams, imu: ImuModel, *, fis: FisDefinition | None = None,
+                 config: EstimatorConfig | None = None) -> None:
+        self.params = params
+        self.config = config or EstimatorConfig()
+        self.bank = KalmanBank(params, imu, config=self.config.bank)
+        self.engine = FuzzyEngine(fis or load_fis())
+        n_w, n_t, dec = self.config.samples(imu.rate)
+        self.rms = SlidingRms(self.bank.n, n_w)
+        self.torque_avg = SlidingMean(n_t)
+        self.decimation = dec
+        self._k = 0
+        self._norm = 1.0 / (params.axle_load * params.r0)
+
+    def reset(self) -> None:
+        """Forget the filter states and windows (after a gap or bad data)."""
+        self.bank.reset()
+        self.rms.reset()
+        self.torque_avg.reset()
+
+    def push(self, t: float, yaw_rate: float, lat_acc: float, speed: float, torque: float) -> Estimate | None:
+        """Process one IMU sample; returns an :class:`Estimate` every ``decimation`` samples."""
+        e = self.bank.update(yaw_rate, lat_acc, speed)
+        rms = self.rms.push(e)
+        tq = self.torque_avg.push(torque * self._norm)
+        self._k += 1
+        if self._k % self.decimation:
+            return None
+        r = normalise(rms)
+        inputs = dict(zip(RESIDUAL_INPUTS, r.tolist()))
+        inputs["torque"] = tq
+        level = self.engine.evaluate(**inputs)
+        adhesion = self.engine.to_adhesion(level) if level == level else math.nan
+        valid = self.rms.full and speed >= self.bank.config.speed_min and adhesion == adhesion
+        return Estimate(t, adhesion, level, tuple(inputs[k] for k in RESIDUAL_INPUTS), tq, valid)
+
+
+class SlidingMean:
+    """Mean of the last ``n`` scalars (O(1), refreshed every ``n`` pushes against round-off)."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self._buf = [0.0] * n
+        self._sum = 0.0
+        self._i = 0
+        self.count = 0
+
+    def reset(self) -> None:
+        """Empty the window."""
+        self._buf = [0.0] * self.n
+        self._sum = 0.0
+        self._i = 0
+        self.count = 0
+
+    def push(self, x: float) -> float:
+        """Add one value; returns the mean over the window."""
+        self._sum += x - self._buf[self._i]
+        self._buf[self._i] = x
+        self._i += 1
+        if self._i == self.n:
+            self._i = 0
+            self._sum = math.fsum(self._buf)
+        if self.count < self.n:
+            self.count += 1
+        return self._sum / self.count
+
+
+class BatchResult(NamedTuple):
+    """Estimates at the output instants, as arrays of shape (M,)."""
+
+    t: NDArray[np.float64]
+    adhesion: NDArray[np.float64]
+    level: NDArray[np.float64]
+    residuals: NDArray[np.float64]  # (M, 4)
+    torque_ratio: NDArray[np.float64]
+    valid: NDArray[np.bool_]
+
+
+def estimate_batch(params: WheelsetParams, imu: ImuModel, t: NDArray[np.float64], yaw_rate: NDArray[np.float64],
+                   lat_acc: NDArray[np.float64], speed: NDArray[np.float64], torque: NDArray[np.float64], *,
+                   fis: FisDefinition | None = None, config: EstimatorConfig | None = None) -> BatchResult:
+    """The estimator over whole arrays of IMU samples (same numbers as :class:`Estimator`).
+
+    Parameters
+    ----------
+    params, imu
+        As for :class:`Estimator` (``imu.rate`` must be the rate of the arrays).
+    t, yaw_rate, lat_acc, speed, torque : ndarray, shape (N,)
+        Sample times [s], gyro [rad/s], accelerometer [m/s^2], speed [m/s] and the torque
+        applied at each sample [N m].
+    """
+    cfg = config or EstimatorConfig()
+    bank = KalmanBank(params, imu, config=cfg.bank)
+    engine = FuzzyEngine(fis or load_fis())
+    n_w, n_t, dec = cfg.samples(imu.rate)
+    speed = np.asarray(speed, float)
+    E = bank.run_batch(yaw_rate, lat_acc, speed)
+    rms = windowed_rms(E, n_w)
+    tq = np.asarray(torque, float) / (params.axle_load * params.r0)
+    c = np.cumsum(tq)
+    tmean = c.copy()
+    tmean[n_t:] = c[n_t:] - c[:-n_t]
+    tmean /= np.minimum(np.arange(1, len(tq) + 1), n_t)
+    idx = np.arange(dec - 1, len(tq), dec)
+    r = normalise(rms[idx])
+    inputs = {k: r[:, i] for i, k in enumerate(RESIDUAL_INPUTS)}
+    inputs["torque"] = tmean[idx]
+    level = engine.evaluate_batch(inputs)
+    adhesion = np.where(np.isnan(level), np.nan, engine.to_adhesion(np.nan_to_num(level)))
+    valid = (idx + 1 >= n_w) & (speed[idx] >= cfg.bank.speed_min) & ~np.isnan(adhesion)
+    return BatchResult(np.asarray(t, float)[idx], adhesion, level, r, tmean[idx], valid)
+
+
+class LockstepResult(NamedTuple):
+    """Estimates of a lockstep run, with the truth at the same instants."""
+
+    t: NDArray[np.float64]
+    adhesion: NDArray[np.float64]
+    truth: NDArray[np.float64]
+    residuals: NDArray[np.float64]
+    torque_ratio: NDArray[np.float64]
+    valid: NDArray[np.bool_]
+    curve: list[str]
+
+
+def run_lockstep(params: WheelsetParams, scenario: Scenario, *, imu: ImuModel | None = None,
+                 fis: FisDefinition | None = None, config: EstimatorConfig | None = None,
+                 tuning: PiTuning | None = None, record: list[tuple[float, ...]] | None = None) -> LockstepResult:
+    """Simulator, traction controller and estimator in lockstep over a scenario.
+
+    ``record``, if given, receives ``(t, yaw_rate, lat_acc, speed, torque, truth)`` per IMU
+    sample (for comparing with the batch path).
+    """
+    imu = imu or ImuModel()
+    sim = Simulator(params, scenario, imu=imu)
+    ctl = TractionController(params, tuning=tuning)
+    est = Estimator(params, imu, fis=fis, config=config)
+    rows: list[Estimate] = []
+    truth: list[float] = []
+    curve: list[str] = []
+    torque = 0.0
+    for _ in range(int(round(scenario.duration / sim.dt))):
+        s = sim.step(torque)
+        if record is not None:
+            record.append((s.t, s.yaw_rate, s.lat_acc, s.speed, s.torque, s.true_adhesion))
+        out = est.push(s.t, s.yaw_rate, s.lat_acc, s.speed, s.torque)
+        if out is not None:
+            rows.append(out)
+            truth.append(s.true_adhesion)
+            curve.append(s.curve)
+        torque = ctl.update(s.t, s.omega_R, s.omega_L, s.speed)
+    return LockstepResult(
+        t=np.array([r.t for r in rows]),
+        adhesion=np.array([r.adhesion for r in rows]),
+        truth=np.array(truth),
+        residuals=np.array([r.residuals for r in rows]),
+        torque_ratio=np.array([r.torque_ratio for r in rows]),
+        valid=np.array([r.valid for r in rows]),
+        curve=curve,
+    )
+
+
+def settling_time(t: NDArray[np.float64], estimate: NDArray[np.float64], truth: NDArray[np.float64], *,
+                  tol: float = 0.02, start: float = 0.0, end: float | None = None) -> float:
+    """Time from ``start`` until the estimate stays within ``tol`` of the truth up to ``end``.
+
+    Returns ``inf`` if it never settles (NaN estimates count as outside).
+    """
+    sel = (t >= start) & (t < (np.inf if end is None else end))
+    tt, ok = t[sel], np.abs(estimate[sel] - truth[sel]) <= tol
+    if len(tt) == 0 or not ok[-1]:
+        return math.inf
+    bad = np.flatnonzero(~ok)
+    first_good = 0 if len(bad) == 0 else bad[-1] + 1
+    return float(tt[first_good] - start) if first_good > 0 else max(0.0, float(tt[0] - start))
+
+
+def segment_summary(result: LockstepResult | BatchResult, scenario: Scenario, truth: NDArray[np.float64] | None = None,
+                    *, tol: float = 0.02) -> list[dict[str, float | str]]:
+    """Per rail-condition segment: settling time and steady error (mean |error| after settling)."""
+    tr = result.truth if truth is None and isinstance(result, LockstepResult) else truth
+    if tr is None:
+        raise ValueError("truth is needed")
+    out = []
+    for a, b, name in scenario.segment_bounds():
+        ts = settling_time(result.t, result.adhesion, tr, tol=tol, start=a, end=b)
+        sel = (result.t >= a + (ts if math.isfinite(ts) else 0.0)) & (result.t < b)
+        err = float(np.nanmean(np.abs(result.adhesion[sel] - tr[sel]))) if np.any(sel) else math.nan
+        out.append({"curve": name, "start": a, "end": b, "truth": float(scenario.curves[name].peak_adhesion),
+                    "settling_time": ts, "steady_error": err})
+    return out
