@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import bisect
 import math
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -234,6 +235,7 @@ class FisDefinition:
     reference_patterns: tuple[ReferencePattern, ...] = ()
     torque_input: str = "torque"
     source: str = "<mapping>"
+    description: str = ""
 
     @property
     def input_names(self) -> tuple[str, ...]:
@@ -578,11 +580,17 @@ def load_fis(source: str | Path | Mapping[str, Any] | None = None) -> FisDefinit
     if "adhesion_map" not in top:
         raise ctx.fail("missing key 'adhesion_map'")
     amap = _parse_map(ctx, top["adhesion_map"], output)
-    torque = ctx.string(top.get("torque_input", "torque"), "torque_input")
-    if torque not in im:
-        raise ctx.fail(f"'torque_input' = {torque!r} is not an input{did_you_mean(torque, im)}")
+    if top.get("torque_input") is None:
+        torque = "torque" if "torque" in im else ""
+    else:
+        torque = ctx.string(top["torque_input"], "torque_input")
+        if torque not in im:
+            raise ctx.fail(f"'torque_input' = {torque!r} is not an input{did_you_mean(torque, im)}")
     ref_inputs, pats = _parse_patterns(ctx, top.get("reference_patterns"), inputs, torque)
-    return FisDefinition(name, inputs, output, rules, amap, ref_inputs, pats, torque, ctx.source)
+    desc = top.get("description", "") or ""
+    if not isinstance(desc, str):
+        raise ctx.fail("'description' must be a string")
+    return FisDefinition(name, inputs, output, rules, amap, ref_inputs, pats, torque, ctx.source, desc)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -620,13 +628,14 @@ class FuzzyEngine:
         self._in_names = d.input_names
         self._in_grid: list[FloatArray] = []
         self._in_mf: list[FloatArray] = []  # (terms, M)
-        self._in_lists: list[tuple[float, float, int, list[list[float]]]] = []
+        self._in_lists: list[tuple[list[float], list[list[float]], list[list[float]]]] = []
         for var in d.inputs:
             g = var.universe.grid()
             ys = np.stack([t.mf.sample(g) for t in var.terms])
             self._in_grid.append(g)
             self._in_mf.append(ys)
-            self._in_lists.append((var.universe.lo, var.universe.step, len(g), ys.tolist()))
+            slopes = (np.diff(ys, axis=1) / np.diff(g)).tolist()
+            self._in_lists.append((g.tolist(), ys.tolist(), slopes))
         self._term_index = [{t: j for j, t in enumerate(v.term_names)} for v in d.inputs]
         # Rules: (input index, term indices) cells, consequent index, weight.
         out = d.output
@@ -790,18 +799,18 @@ class FuzzyEngine:
     # -- scalar path ----------------------------------------------------------------------------
 
     def _scalar_cuts(self, vals: list[float]) -> list[float]:
+        # Same arithmetic as numpy.interp (segment by binary search, slope * dx + y), so that
+        # memberships agree with the batch path and skfuzzy to the last bit.
         mus: list[list[float]] = []
-        for (lo, step, m, ys), v in zip(self._in_lists, vals):
-            t = (v - lo) / step
-            if t <= 0.0:
+        for (grid, ys, slopes), v in zip(self._in_lists, vals):
+            if v <= grid[0]:
                 mus.append([row[0] for row in ys])
-                continue
-            if t >= m - 1:
+            elif v >= grid[-1]:
                 mus.append([row[-1] for row in ys])
-                continue
-            i = int(t)
-            f = t - i
-            mus.append([row[i] + f * (row[i + 1] - row[i]) for row in ys])
+            else:
+                j = bisect.bisect_right(grid, v) - 1
+                dx = v - grid[j]
+                mus.append([sl[j] * dx + row[j] for row, sl in zip(ys, slopes)])
         cuts = [0.0] * self._k
         for cells, k, w in self._rules:
             s = 1.0
@@ -835,14 +844,14 @@ class FuzzyEngine:
             lo = bisect.bisect_left(self._rise_lists[k], c)
             if lo >= 1:
                 i = lo - 1
-                f = (c - yk[i]) / (yk[i + 1] - yk[i])
-                knots.append((i, f, x[i] + (c - yk[i]) * (x[i + 1] - x[i]) / (yk[i + 1] - yk[i])))
+                p = x[i] + (c - yk[i]) * (x[i + 1] - x[i]) / (yk[i + 1] - yk[i])
+                knots.append((i, (p - x[i]) / (x[i + 1] - x[i]), p))
             fall = self._fall_lists[k]
             hi = int(self._peak_hi[k]) + (len(fall) - bisect.bisect_left(fall, c)) - 1
             if hi <= self._m - 2:
                 i = hi
-                f = (c - yk[i]) / (yk[i + 1] - yk[i])
-                knots.append((i, f, x[i] + (c - yk[i]) * (x[i + 1] - x[i]) / (yk[i + 1] - yk[i])))
+                p = x[i] + (c - yk[i]) * (x[i + 1] - x[i]) / (yk[i + 1] - yk[i])
+                knots.append((i, (p - x[i]) / (x[i + 1] - x[i]), p))
         if knots:
             knots.sort()
             gl = g.tolist()
@@ -918,19 +927,24 @@ class FuzzyEngine:
         """Where output term ``k`` crosses each cut ``c`` (all ``0 < c <= max``), as skfuzzy finds it.
 
         Returns ``(index into c, segment, fraction along the segment)`` for the rising and the
-        falling crossing (a side is left out where the cut is reached at the grid end).
+        falling crossing (a side is left out where the cut is reached at the grid end). The
+        position is computed with skfuzzy's expression and the fraction from that rounded
+        position, so that a crossing that rounds onto a grid point stays there (it matters for
+        cuts of order 1e-16).
         """
-        yk, m = self._y[k], self._m
+        x, yk, m = self._x, self._y[k], self._m
         res = []
         lo = np.searchsorted(self._rise[k], c, side="left")
         ok = np.nonzero(lo >= 1)[0]
-        i = lo[ok] - 1
-        res.append((ok, i, (c[ok] - yk[i]) / (yk[i + 1] - yk[i])))
+        sides = [(ok, lo[ok] - 1)]
         fall = self._fall_rev[k]
         hi = int(self._peak_hi[k]) + (fall.size - np.searchsorted(fall, c, side="left")) - 1
         ok = np.nonzero(hi <= m - 2)[0]
-        i = hi[ok]
-        res.append((ok, i, (c[ok] - yk[i]) / (yk[i + 1] - yk[i])))
+        sides.append((ok, hi[ok]))
+        for ok, i in sides:
+            h = x[i + 1] - x[i]
+            px = x[i] + (c[ok] - yk[i]) * h / (yk[i + 1] - yk[i])
+            res.append((ok, i, (px - x[i]) / h))
         return res
 
     def _defuzz_disjoint(self, cuts: FloatArray) -> FloatArray:
@@ -1083,7 +1097,9 @@ def skfuzzy_compute(sim: ControlSystemSimulation, inputs: Mapping[str, float]) -
     for k, v in inputs.items():
         if k in used:
             sim.input[k] = float(v)
-    sim.compute()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # skfuzzy 0.5 calls np.maximum(a, b, out)
+        sim.compute()
     label = next(iter(sim.ctrl.consequents)).label
     out = sim.output.get(label)
     return math.nan if out is None else float(out)
@@ -1121,19 +1137,21 @@ def skfuzzy_compute_batch(sim: ControlSystemSimulation, inputs: Mapping[str, npt
     for k, a in arrs.items():
         if k in used:
             sim.input[k] = a
-    try:
-        sim.compute()
-    except EmptyMembershipError:
-        pass  # some element has no output: redo the per-element step below
-    else:
-        if cons.label in sim.output:
-            return np.asarray(sim.output[cons.label], dtype=np.float64).reshape(n)
-    calc = CrispValueCalculator(cons, sim)
-    out = np.empty(n)
-    for i in range(n):
-        universe, mf = calc.find_memberships_nd((i,))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # skfuzzy 0.5 calls np.maximum(a, b, out)
         try:
-            out[i] = defuzz(universe, mf, cons.defuzzify_method)
+            sim.compute()
         except EmptyMembershipError:
-            out[i] = math.nan
+            pass  # some element has no output: redo the per-element step below
+        else:
+            if cons.label in sim.output:
+                return np.asarray(sim.output[cons.label], dtype=np.float64).reshape(n)
+        calc = CrispValueCalculator(cons, sim)
+        out = np.empty(n)
+        for i in range(n):
+            universe, mf = calc.find_memberships_nd((i,))
+            try:
+                out[i] = defuzz(universe, mf, cons.defuzzify_method)
+            except EmptyMembershipError:
+                out[i] = math.nan
     return out
