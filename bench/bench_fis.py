@@ -32,8 +32,9 @@ from wheelrail_monitor.fis import (
 def operating_inputs(d: FisDefinition, n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
     """Inputs near the operating point: typical residuals of a random peak adhesion, with noise."""
     mu = rng.uniform(0.02, 0.45, n)
-    res = np.array([list(d.typical_residuals(m).values()) for m in mu[: min(n, 2000)]])
-    res = res[rng.integers(0, res.shape[0], n)] + rng.normal(0.0, 0.03, (n, res.shape[1]))
+    grid = np.linspace(0.0, 0.5, 501)
+    table = np.array([list(d.typical_residuals(float(m)).values()) for m in grid])
+    res = table[np.round(mu / 0.001).astype(int)] + rng.normal(0.0, 0.03, (n, table.shape[1]))
     out = {name: np.clip(res[:, j], 0.0, 1.0) for j, name in enumerate(d.reference_inputs)}
     out[d.torque_input] = np.clip(mu + rng.normal(0.0, 0.01, n), 0.0, 0.5)
     return out

@@ -148,11 +148,8 @@ class FuzzyVariable:
         return tuple(t.name for t in self.terms)
 
     def term(self, name: str) -> FuzzyTerm:
-        """The term called ``name``."""
-        for t in self.terms:
-            if t.name == name:
-                return t
-        raise KeyError(name)
+        """The term called ``name`` (``KeyError`` if there is none)."""
+        return {t.name: t for t in self.terms}[name]
 
 
 @dataclass(frozen=True)
@@ -223,7 +220,10 @@ class ReferencePattern:
 class FisDefinition:
     """A complete Mamdani FIS: inputs, output, rules, output-to-adhesion map, references.
 
-    ``source`` is the file it was read from (or ``"<mapping>"``), used in messages.
+    ``torque_input`` names the torque-ratio input (``""`` if the FIS has none);
+    ``reference_inputs`` are the other inputs, in the order of
+    :attr:`ReferencePattern.residuals`. ``source`` is the file the definition was read from (or
+    ``"<mapping>"``), used in messages.
     """
 
     name: str
@@ -243,11 +243,8 @@ class FisDefinition:
         return tuple(v.name for v in self.inputs)
 
     def input(self, name: str) -> FuzzyVariable:
-        """The input variable called ``name``."""
-        for v in self.inputs:
-            if v.name == name:
-                return v
-        raise KeyError(name)
+        """The input variable called ``name`` (``KeyError`` if there is none)."""
+        return {v.name: v for v in self.inputs}[name]
 
     def typical_residuals(self, adhesion: float) -> dict[str, float]:
         """Residual pattern typical of a rail condition of peak ``adhesion`` (fraction).
@@ -653,7 +650,6 @@ class FuzzyEngine:
         self._k = y.shape[0]
         self._m = x.size
         h = np.diff(x)
-        self._h = h
         wa = np.zeros_like(x)
         wa[:-1] += 0.5 * h
         wa[1:] += 0.5 * h
