@@ -24,6 +24,8 @@ from wheelrail_monitor.errors import ConfigError
 
 RECORDER_NODE = "wheelrail_recorder"
 PLAYER_NODE = "wheelrail_player"
+#: Seconds the record loop sleeps after each wake-up (queues are deep: 1000 messages).
+BATCH_PERIOD = 0.005
 
 
 @contextmanager
@@ -50,7 +52,8 @@ def _ros(node_name: str) -> Iterator[Any]:
 
     context = rclpy.Context()  # own context: also usable from a process that runs others
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node(node_name, context=context)
+    # no parameter services: six fewer entities in every wait set of a 1 kHz recorder
+    node = rclpy.create_node(node_name, context=context, start_parameter_services=False)
     try:
         yield node
     finally:
@@ -87,6 +90,9 @@ def cmd_record(args: argparse.Namespace) -> int:
             deadline = None if args.duration is None else time.monotonic() + args.duration
             while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
                 executor.spin_once(timeout_sec=0.1)
+                # Let messages gather for a moment: each wake-up then drains a batch
+                # (log times come from the middleware's reception stamps, not from now()).
+                time.sleep(BATCH_PERIOD)
             recorder.stop()
             executor.remove_node(node)
             executor.shutdown()

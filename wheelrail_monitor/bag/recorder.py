@@ -13,8 +13,10 @@ a QoS that matches every publisher (reliable only if all offer reliable; transie
 only if all do) and a deep history (``depth``) so bursts are not dropped; its
 ``offered_qos_profiles`` and ``topic_type_hash`` come from those publishers' endpoint info.
 
-Times: ``log_time`` is the node's clock at reception (ROS time: simulated time when the
-graph runs on ``/clock``), ``publish_time`` the DDS source timestamp. With ``use_sim_time``
+Times: ``log_time`` is the reception time in the graph's clock: the middleware's reception
+timestamp (system time) when the node runs on system time, the node's clock when it takes
+the message when it runs on simulated time (``/clock``); ``publish_time`` is the DDS source
+timestamp. With ``use_sim_time``
 left to ``None`` the recorder switches its node to simulated time as soon as a ``/clock``
 publisher appears; messages that arrive before the first ``/clock`` message are held and
 stamped with that first clock value.
@@ -148,6 +150,8 @@ class Recorder:
                 self._subscribe(topic, types, infos)
 
     def _subscribe(self, topic: str, types: list[str], infos: list[Any]) -> None:
+        from rclpy.event_handler import SubscriptionEventCallbacks
+
         from wheelrail_monitor.rosutil import qos_matching_publishers
 
         type_name = types[0]
@@ -172,8 +176,10 @@ class Recorder:
         def callback(data: bytes, info: dict[str, Any]) -> None:
             self._on_message(topic, holder[0], data, info)
 
-        sub = self.node.create_subscription(cls, topic, callback, qos, raw=True,
-                                            callback_group=self._group)
+        # no QoS event handlers: each one is an extra entity in every executor wait set
+        sub = self.node.create_subscription(
+            cls, topic, callback, qos, raw=True, callback_group=self._group,
+            event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
         holder.append(sub)
         self._subs[topic] = sub
 
@@ -186,7 +192,11 @@ class Recorder:
 
     def _store(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
         pub = int(info.get("source_timestamp") or 0)
-        t = self._stamp()
+        received = info.get("received_timestamp")
+        if received and not self._sim_time_on():
+            t: int | None = int(received)  # the middleware's reception time (system clock)
+        else:
+            t = self._stamp()
         if t is None:
             self._pending.append((topic, data, pub))
             return
