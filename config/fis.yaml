@@ -101,41 +101,57 @@ adhesion_map:
   - [100.0, 0.0]
 
 # Table 2 as reconstructed (docs/fis.md, "Rule base"). A list cell is an OR of terms (the
-# merged cells of the paper), an absent input is "any".
+# merged cells of the paper), an absent input or "any" is any term. Readings of the garbled
+# source: a multi-word cell is the OR of its words, "Low Moderate High" is any; an O/P label
+# equal to the neighbouring row's is that row's merged cell spilling over; each row's O/P is the
+# output term of its torque level (one term per level); "To" is T0.
 rules:
+  # printed: Low | Low High | High | Low | T8 | mu >= 40 %   (F-2 "High" = F-3 bleeding over)
   - if: {r1: Low, r2: Low, r3: High, r4: Low, torque: T8}
     then: mu45
     note: Table 2 row 1 (C_A, mu >= 40 %)
+  # printed: Low | Low High | High | Low Moderate | T7 | 40 % >= mu >= 20 %, mu >= 40 % (spill)
   - if: {r1: Low, r2: Low, r3: High, r4: [Low, Moderate], torque: T7}
     then: mu35
     note: Table 2 row 2 (C_E, 35 %)
+  # printed: Low | Low Moderate | High | Low | T6 | 40 % >= mu >= 20 %, mu = 20 % (spill)
   - if: {r1: Low, r2: [Low, Moderate], r3: High, r4: Low, torque: T6}
     then: mu25
     note: Table 2 row 3 (C_F, 25 %)
+  # printed: Low | Low Moderate | High | Low Moderate | T5 | mu = 20 %
   - if: {r1: Low, r2: [Low, Moderate], r3: High, r4: [Low, Moderate], torque: T5}
     then: mu20
     note: Table 2 row 4 (C_B, 20 %)
+  # printed: Low | Low | High | Low Moderate High | T4 | 20 % >= mu >= 10 %, mu = 20 % (spill)
   - if: {r1: Low, r2: Low, r3: High, r4: any, torque: T4}
     then: mu15
-    note: Table 2 row 5 (between C_B and C_G)
+    note: Table 2 row 5 (C_B-like residuals at T4 torque)
+  # printed: Low Moderate | Low | Moderate High | Low Moderate High | T3 | 20 % >= mu >= 10 %
   - if: {r1: [Low, Moderate], r2: Low, r3: [Moderate, High], r4: any, torque: T3}
     then: mu10
     note: Table 2 row 6 (C_C, 10 %)
+  # printed: Moderate | Low | High | Low Moderate High | T4 | 20 % >= mu >= 10 %, mu = 20 % (spill)
   - if: {r1: Moderate, r2: Low, r3: High, r4: any, torque: T4}
     then: mu15
     note: Table 2 row 7 (C_G, 15 %)
+  # printed: Moderate High | Low | Low Moderate | High | T2 | mu = 5 %
   - if: {r1: [Moderate, High], r2: Low, r3: [Low, Moderate], r4: High, torque: T2}
     then: mu05
-    note: Table 2 row 8 (between C_D and C_H)
+    note: Table 2 row 8 (C_D side of the C_D - C_H transition)
+  # printed: Moderate | Low | Moderate High | High | T2 | mu = 5 %, 10 % >= mu >= 5 % (T2-T3 range)
   - if: {r1: Moderate, r2: Low, r3: [Moderate, High], r4: High, torque: T2}
     then: mu05
     note: Table 2 row 9 (C_D, 5 %)
+  # printed: High | Moderate High | Low | High | T1 | mu < 5 %, mu = 5 % (spill)
   - if: {r1: High, r2: [Moderate, High], r3: Low, r4: High, torque: T1}
     then: mu03
     note: Table 2 row 10 (C_H, 3 %)
+  # printed: High | Moderate High | Low | High | To | mu < 5 %
   - if: {r1: High, r2: [Moderate, High], r3: Low, r4: High, torque: T0}
     then: mu02
     note: Table 2 row 11 (below C_H)
+  # Added so that both neighbouring levels fire on the residuals between their curves (else the
+  # output jumps to one level instead of interpolating); the paper does this for T4 (rows 5, 7).
   - if: {r1: Moderate, r2: Low, r3: [Moderate, High], r4: [Moderate, High], torque: T2}
     then: mu05
     note: added - C_C to C_D transition (r4 still Moderate near 7.5 %)

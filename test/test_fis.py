@@ -366,7 +366,7 @@ def _delete(path: str) -> Callable[[dict[str, Any]], None]:
 
 
 BAD = [
-    ("unknown-top-key", _set("rulez", []), "unknown key '.rulez'"),
+    ("unknown-top-key", _set("rulez", []), "unknown key 'rulez' \\(did you mean 'rules'\\?\\)"),
     ("unsupported-operator", _set("inference.and", "prod"), "'inference.and' = 'prod': only 'min'"),
     ("no-inputs", _delete("inputs"), "missing key 'inputs'"),
     ("unknown-variable", _set("rules.2.if.r5", "Low"), r"rule 3 \(rules\[2\]\): unknown input variable 'r5'"),
@@ -397,7 +397,8 @@ BAD = [
     ("universe-step", _set("output.universe", [0.0, 100.0, 0.0]), "step must be positive"),
     ("universe-fraction", _set("output.universe", [0.0, 100.0, 3.0]), "is not a whole number"),
     ("universe-short", _set("inputs.r2.universe", [0.0, 1.0]), "must have 3 numbers"),
-    ("map-not-monotone", _set("adhesion_map.4", [40.0, 0.30]), "'adhesion_map' is not monotone"),
+    ("map-not-monotone", _set("adhesion_map.4", [40.0, 0.30]), r"'adhesion_map' is not monotone.*anchor 4 \[40.0, 0.3\]"),
+    ("map-flat", _set("adhesion_map.4", [40.0, 0.25]), r"'adhesion_map' is not monotone.*anchor 4"),
     ("map-output-order", _set("adhesion_map.4", [30.0, 0.20]), r"'adhesion_map\[4\]': output 30 must be greater"),
     ("map-coverage", _set("adhesion_map.10", [95.0, 0.0]), "covers \\[0, 95\\] but the output universe"),
     ("map-fraction", _set("adhesion_map.0", [0.0, 1.5]), "fractions in \\[0, 1\\]"),

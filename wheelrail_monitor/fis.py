@@ -310,7 +310,8 @@ class _Ctx:
     def keys(self, m: Mapping[str, Any], allowed: Sequence[str], where: str) -> None:
         for k in m:
             if k not in allowed:
-                raise self.fail(f"unknown key '{where}.{k}'{did_you_mean(k, allowed)}")
+                name = f"{where}.{k}" if where else k
+                raise self.fail(f"unknown key '{name}'{did_you_mean(k, allowed)}")
 
     def number(self, v: Any, where: str) -> float:
         if isinstance(v, bool) or not isinstance(v, (int, float)):
@@ -471,13 +472,11 @@ def _parse_map(ctx: _Ctx, v: Any, output: FuzzyVariable) -> AdhesionMap:
         if not xs[i] > xs[i - 1]:
             raise ctx.fail(f"'{where}[{i}]': output {xs[i]:g} must be greater than the previous "
                            f"anchor's {xs[i - 1]:g}")
-    dec = all(ys[i] < ys[i - 1] for i in range(1, len(ys)))
-    inc = all(ys[i] > ys[i - 1] for i in range(1, len(ys)))
-    if not (dec or inc):
-        bad = next(i for i in range(2, len(ys) + 1)
-                   if i == len(ys) or (ys[i] - ys[i - 1]) * (ys[1] - ys[0]) <= 0 or ys[1] == ys[0])
-        raise ctx.fail(f"'{where}' is not monotone: adhesion must strictly decrease (or increase) "
-                       f"with the output, broken at anchor {min(bad, len(ys) - 1)}")
+    sign = 1.0 if ys[1] > ys[0] else -1.0
+    for i in range(1, len(ys)):
+        if not (ys[i] - ys[i - 1]) * sign > 0.0:
+            raise ctx.fail(f"'{where}' is not monotone: adhesion must strictly decrease (or increase) "
+                           f"with the output, broken at anchor {i} {list(v[i])!r}")
     u = output.universe
     if xs[0] > u.lo or xs[-1] < u.hi:
         raise ctx.fail(f"'{where}' covers [{xs[0]:g}, {xs[-1]:g}] but the output universe is "
@@ -698,7 +697,7 @@ class FuzzyEngine:
         """Number of rules (columns of :meth:`firing_strengths`)."""
         return self._n_rules
 
-    def to_adhesion(self, level: npt.ArrayLike) -> Any:
+    def to_adhesion(self, level: npt.ArrayLike) -> float | FloatArray:
         """Adhesion fraction for FIS output ``level`` (scalar in, float out; array in, array out)."""
         out = self.definition.adhesion_map(level)
         return float(out) if np.ndim(level) == 0 else out
