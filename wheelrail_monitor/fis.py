@@ -278,7 +278,7 @@ _TOP_KEYS = ("name", "inference", "inputs", "output", "rules", "adhesion_map",
              "reference_patterns", "torque_input", "description")
 _INFERENCE = {"and": "min", "or": "max", "implication": "min", "aggregation": "max",
               "defuzzification": "centroid"}
-_VAR_KEYS = ("universe", "terms", "description", "units")
+_VAR_KEYS = ("universe", "terms", "description")
 _OUTPUT_KEYS = ("name", *_VAR_KEYS)
 _TERM_KEYS = ("mf", "params", "description")
 _RULE_KEYS = ("if", "then", "weight", "note")
