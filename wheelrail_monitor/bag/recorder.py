@@ -104,9 +104,9 @@ class Recorder:
         self._depth = int(depth)
         self._group = callback_group
         self._auto_sim = use_sim_time is None
+        self._clock = node.get_clock()
         if use_sim_time is not None:
             self._set_sim_time(bool(use_sim_time))
-        self._clock = node.get_clock()
         self._subs: dict[str, Subscription] = {}
         self._pending: list[tuple[str, bytes, int]] = []
         self._lock = threading.RLock()
@@ -125,7 +125,7 @@ class Recorder:
         return self._all and (self._hidden or not is_hidden(topic))
 
     def _sim_time_on(self) -> bool:
-        return bool(self.node.get_parameter("use_sim_time").value)
+        return bool(getattr(self._clock, "ros_time_is_active", False))
 
     def _set_sim_time(self, value: bool) -> None:
         from rclpy.parameter import Parameter
