@@ -69,12 +69,12 @@ def cmd_record(args: argparse.Namespace) -> int:
     from wheelrail_monitor.bag.writer import DEFAULT_CHUNK_SIZE, BagWriter
 
     if not args.topics and not args.all:
-        raise ConfigError("record: give --topics T ... or --all")
+        raise ConfigError("give --topics T ... or --all")
     if args.exclude:
         try:
             re.compile(args.exclude)
         except re.error as exc:
-            raise ConfigError(f"record: invalid --exclude regular expression {args.exclude!r}: {exc}") from None
+            raise ConfigError(f"invalid --exclude regular expression {args.exclude!r}: {exc}") from None
     stop = threading.Event()
     writer = BagWriter(args.output, force=args.force,
                        chunk_size=getattr(args, "chunk_size", None) or DEFAULT_CHUNK_SIZE)

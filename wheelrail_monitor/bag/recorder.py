@@ -30,6 +30,8 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from rclpy.exceptions import InvalidHandle
+
 from wheelrail_monitor.bag.reader import message_class
 from wheelrail_monitor.bag.writer import BagWriter
 from wheelrail_monitor.errors import BagError, ConfigError
@@ -222,7 +224,7 @@ class Recorder:
             try:
                 with sub.handle:
                     self._drain(topic, sub)
-            except Exception:  # noqa: BLE001 - handle destroyed during shutdown
+            except InvalidHandle:  # destroyed during shutdown
                 pass
 
     # -- state ----------------------------------------------------------------------------
@@ -244,7 +246,7 @@ class Recorder:
                 try:
                     with sub.handle:
                         self._drain(topic, sub)
-                except Exception:  # noqa: BLE001 - already destroyed
+                except InvalidHandle:  # already destroyed
                     pass
             if self._pending:  # never got a /clock message: keep them at time 0
                 for p_topic, p_data, p_pub in self._pending:
