@@ -283,3 +283,22 @@ def test_play_loop_until_sigint(tmp_path: Path, ros_domain: int) -> None:
     seen = got["/traction/torque_cmd"]
     assert len(seen) >= 2 * len(values) + 3
     assert seen[: 2 * len(values)] == values + values
+
+
+def test_record_sigterm_complete_bag(tmp_path: Path, ros_domain: int) -> None:
+    from mcap.reader import make_reader
+
+    out = tmp_path / "term"
+    rec = _record(out, "--all")
+    try:
+        assert rec.stderr is not None
+        assert rec.stderr.readline().startswith("Recording all topics to")
+        time.sleep(0.5)  # let it subscribe to its own /rosout and /parameter_events
+        assert _stop(rec, signal.SIGTERM) == 0
+    finally:
+        _stop(rec, signal.SIGKILL)
+    with open(out / "term_0.mcap", "rb") as fh:
+        reader = make_reader(fh)
+        assert reader.get_summary() is not None
+    with BagReader(out) as bag:
+        assert bag.complete and bag.metadata is not None and bag.metadata.version == 9
