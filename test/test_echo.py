@@ -9,6 +9,7 @@ each message, 128-element truncation with ``'...'``.
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import textwrap
@@ -340,6 +341,34 @@ def test_live_echo_once_prints_the_published_message(ros_domain: int, tmp_path: 
             timeout=60)
         assert csv.returncode == 0, csv.stderr
         assert csv.stdout == IMU_CSV
+    finally:
+        talker.terminate()
+        talker.wait(10)
+
+
+@pytest.mark.parametrize("sigint_ignored_by_shell", [False, True])
+def test_live_echo_ends_cleanly_on_ctrl_c(ros_domain: int, tmp_path: Path,
+                                         sigint_ignored_by_shell: bool) -> None:
+    script = tmp_path / "talker.py"
+    script.write_text(PUBLISHER.format(test_dir=str(Path(__file__).parent)))
+    talker = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True,
+                              cwd=tmp_path)
+
+    def ignore_sigint() -> None:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    try:
+        assert talker.stdout is not None and talker.stdout.readline() == "ready\n"
+        echo = subprocess.Popen(
+            [sys.executable, "-m", "wheelrail_monitor", "echo", "/wheelset/imu", "--field",
+             "angular_velocity.z"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            cwd=REPO, preexec_fn=ignore_sigint if sigint_ignored_by_shell else None)
+        assert echo.stdout is not None and echo.stdout.readline() == "0.0125\n"
+        assert echo.stdout.readline() == "---\n"
+        echo.send_signal(signal.SIGINT)
+        out, err = echo.communicate(timeout=30)
+        assert echo.returncode == 130
+        assert err == ""  # no traceback
     finally:
         talker.terminate()
         talker.wait(10)

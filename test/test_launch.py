@@ -186,6 +186,7 @@ def test_dying_node_is_reported_with_status_and_stderr(ros_domain: int) -> None:
     """), restart=NEVER)
     with Graph([crash, NodeSpec("sleeper", SLEEPER)], on_line=lines,
                stop_timeouts=FAST_STOP) as g:
+        eventually(lambda: lines.of("sleeper") == ["up"], "sleeper up")  # its SIGINT handler too
         assert g.wait(timeout=30) is False  # a required node failed while another runs
         ex = g.failure()
         assert ex is not None
@@ -367,3 +368,20 @@ def test_wait_until_connected_with_rclpy_nodes(ros_domain: int) -> None:
     codes = g.stop()
     assert codes == {"talker": 0, "listener": 0}  # SIGINT: both rclpy nodes ended cleanly
     assert lines.of("talker", "stdout")[-1] == "bye"
+
+
+def test_children_answer_sigint_even_if_the_supervisor_ignores_it() -> None:
+    """A supervisor started as a background job has SIGINT ignored; its nodes must not be."""
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        lines = Lines()
+        g = Graph([NodeSpec("polite", SLEEPER)], on_line=lines, handle_signals=False,
+                  stop_timeouts=FAST_STOP)
+        try:
+            g.start()
+            eventually(lambda: lines.of("polite") == ["up"], "start")
+        finally:
+            codes = g.stop()
+    finally:
+        signal.signal(signal.SIGINT, old)
+    assert codes == {"polite": 0}  # ended by SIGINT (KeyboardInterrupt), not by SIGTERM/SIGKILL

@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import array
 import os
+import signal
 import sys
 import time
 from collections import OrderedDict
@@ -283,6 +284,20 @@ def _wait_type(node: Any, topic: str, deadline: float | None, timeout: float | N
         time.sleep(0.05)
 
 
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
+def _interrupt_on_signals() -> dict[int, Any]:
+    """Make SIGINT and SIGTERM end the command cleanly (``KeyboardInterrupt`` -> exit 130),
+    also when the shell started us with SIGINT ignored (a background job)."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    return {sig: signal.signal(sig, _raise_interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+
 def echo(topic: str, *, once: bool = False, timeout: float | None = None, csv: bool = False,
          field: str | None = None, no_arr: bool = False, full_length: bool = False,
          out: Any = None) -> int:
@@ -321,6 +336,7 @@ def echo(topic: str, *, once: bool = False, timeout: float | None = None, csv: b
     start = time.monotonic()
     deadline = None if timeout is None else start + timeout
     confine_dds_env()
+    previous = _interrupt_on_signals()
     context = rclpy.Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     try:
@@ -360,6 +376,8 @@ def echo(topic: str, *, once: bool = False, timeout: float | None = None, csv: b
         return 0
     finally:
         context.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def cmd_echo(args: argparse.Namespace) -> int:

@@ -41,11 +41,15 @@ from wheelrail_monitor.rosutil import confine_dds_env
 RESTART_MODES = ("never", "on-failure")
 
 #: Runs before the node's own program: asks the kernel to send SIGTERM to the process when the
-#: thread of the supervisor that started it ends (supervisor killed outright), then execs the
-#: node.  argv: <expected parent pid> <program> <args...>
+#: thread of the supervisor that started it ends (supervisor killed outright), gives SIGINT and
+#: SIGTERM their default disposition (a supervisor started as a background job of a
+#: non-interactive shell has SIGINT ignored, which exec would pass on), then execs the node.
+#: argv: <expected parent pid> <program> <args...>
 _PDEATHSIG_TRAMPOLINE = (
     "import ctypes,os,signal,sys\n"
     "ctypes.CDLL(None,use_errno=True).prctl(1,int(signal.SIGTERM),0,0,0)\n"
+    "signal.signal(signal.SIGINT,signal.SIG_DFL)\n"
+    "signal.signal(signal.SIGTERM,signal.SIG_DFL)\n"
     "if os.getppid()!=int(sys.argv[1]):sys.exit(1)\n"
     "os.execvp(sys.argv[2],sys.argv[2:])\n"
 )
@@ -544,14 +548,13 @@ class Graph:
         assert proc.popen is not None
         popen = proc.popen
         rc = popen.returncode
-        for t in proc.readers:  # let the readers drain the last lines
-            t.join(timeout=0.5)
-        leftovers = group_members(popen.pid)
-        if leftovers:  # the node is gone; whatever it left in its group is an orphan
+        if group_members(popen.pid):  # the node is gone; what it left in its group is orphaned
             try:
                 os.killpg(popen.pid, signal.SIGKILL)
             except ProcessLookupError:
                 pass
+        for t in proc.readers:  # let the readers drain the last lines (EOF follows the exit)
+            t.join(timeout=2.0)
         policy = proc.spec.restart
         proc.returncode = rc
         if rc == 0:
