@@ -142,7 +142,7 @@ def cmd_recover(args: argparse.Namespace) -> int:
     res = recover_bag(args.bag, output=args.output)
     if res.rewritten:
         sys.stdout.write(f"Recovered {res.messages} messages on {len(res.topics)} topics into "
-                         f"{res.bag} ({res.dropped_bytes} bytes of an unfinished chunk dropped)\n")
+                         f"{res.bag} ({res.dropped_bytes} trailing bytes of an unfinished record dropped)\n")
     else:
         sys.stdout.write(f"{res.bag} was complete ({res.messages} messages); metadata.yaml rebuilt\n")
     return 0
