@@ -258,16 +258,23 @@ def test_qos_table() -> None:
     from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
     best, rel = ReliabilityPolicy.BEST_EFFORT, ReliabilityPolicy.RELIABLE
-    expected = {"/wheelset/imu": (best, rosutil.SENSOR_DEPTH), "/clock": (best, 1),
-                "/traction/torque_cmd": (rel, 10), "/adhesion/estimate": (rel, 10),
-                "/wheelset/true_adhesion": (rel, 10), "/diagnostics": (rel, 10),
-                "internal": (best, rosutil.SENSOR_DEPTH)}
+    expected = {"/wheelset/imu": (best, 500), "/clock": (best, 1),
+                "/traction/torque_cmd": (rel, 50), "/estimator/residuals": (rel, 50),
+                "/adhesion/estimate": (rel, 10), "/wheelset/true_adhesion": (rel, 10),
+                "/diagnostics": (rel, 10), "internal": (rel, 50)}
     for topic, (reliability, depth) in expected.items():
         q = rosutil.qos_for(topic)
         assert (q.reliability, q.depth, q.durability) == (reliability, depth,
                                                           DurabilityPolicy.VOLATILE)
     with pytest.raises(ConfigError, match="/nope"):
         rosutil.qos_for("/nope")
+
+
+def test_the_nodes_use_the_one_qos_table() -> None:
+    """nodes/common.py's QOS must say what rosutil's table (and docs/ros_interface.md) says."""
+    common = pytest.importorskip("wheelrail_monitor.nodes.common")
+    table = rosutil.qos_by_role()
+    assert {role: table[role] for role in common.QOS} == dict(common.QOS)
 
 
 @pytest.mark.ros

@@ -115,19 +115,28 @@ def type_name_of(msg_or_cls: Any) -> str:
 # QoS of the graph: one table (documented in docs/ros_interface.md)
 # --------------------------------------------------------------------------------------------
 
-#: Queue depth of the sensor-data role; qos_profile_sensor_data has 5, the simulator publishes
-#: bursts when ``--speedup`` is high, so the subscriber history is a little deeper.
-SENSOR_DEPTH = 20
-#: Queue depth of the reliable roles (the rclcpp/rclpy default).
-RELIABLE_DEPTH = 10
+#: Queue depth of the IMU stream: a draining subscriber (nodes/common.py) loses nothing through
+#: a scheduling stall of up to 0.5 s at 1 kHz.
+IMU_DEPTH = 500
+#: Queue depth of the control loop and the internal estimator topics.
+CONTROL_DEPTH = 50
+#: Queue depth of the outputs for people and tools (the rclcpp/rclpy default).
+OUTPUT_DEPTH = 10
 
-#: Default topic name -> QoS role.  Internal topics of the nodes pick a role by name with
-#: :func:`qos_for` (``qos_for("sensor")``) or are added to this table.
+#: Topic of the graph -> QoS role (the roles are the keys of :func:`qos_by_role`).
 TOPIC_ROLES: dict[str, str] = {
-    "/wheelset/imu": "sensor",
-    "/traction/torque_cmd": "command",
-    "/adhesion/estimate": "estimate",
-    "/wheelset/true_adhesion": "estimate",
+    "/wheelset/imu": "imu",
+    "/wheelset/joint_states": "control",
+    "/vehicle/speed": "control",
+    "/traction/torque_cmd": "control",
+    "/traction/torque": "control",
+    "/estimator/residuals": "internal",
+    "/estimator/residual_rms": "internal",
+    "/adhesion/estimate": "output",
+    "/adhesion/level": "output",
+    "/adhesion/valid": "output",
+    "/wheelset/true_adhesion": "output",
+    "/traction/mode": "output",
     "/diagnostics": "diagnostics",
     "/clock": "clock",
 }
@@ -145,17 +154,19 @@ def _build_qos_by_role() -> dict[str, QoSProfile]:
         return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
                           reliability=reliability, durability=DurabilityPolicy.VOLATILE)
 
-    reliable = profile(ReliabilityPolicy.RELIABLE, RELIABLE_DEPTH)
+    best, reliable = ReliabilityPolicy.BEST_EFFORT, ReliabilityPolicy.RELIABLE
     return {
-        # high-rate samples: a late one is worth less than the next (REP 2003 sensor data)
-        "sensor": profile(ReliabilityPolicy.BEST_EFFORT, SENSOR_DEPTH),
-        "internal": profile(ReliabilityPolicy.BEST_EFFORT, SENSOR_DEPTH),
-        # low-rate values every consumer must see
-        "command": reliable,
-        "estimate": reliable,
-        "diagnostics": reliable,
-        # what rclpy's TimeSource subscribes with (best effort, keep last 1)
-        "clock": profile(ReliabilityPolicy.BEST_EFFORT, 1),
+        # sensor data (REP 2003): best effort, so a real IMU driver's publisher matches too
+        "imu": profile(best, IMU_DEPTH),
+        # the traction control loop: every sample matters, the simulator waits for the reply
+        "control": profile(reliable, CONTROL_DEPTH),
+        # residual batches and windowed RMS between the estimator nodes: no loss
+        "internal": profile(reliable, CONTROL_DEPTH),
+        # estimates, truth, mode: for people and tools
+        "output": profile(reliable, OUTPUT_DEPTH),
+        "diagnostics": profile(reliable, OUTPUT_DEPTH),
+        # what rclpy's TimeSource subscribes /clock with (best effort, keep last 1)
+        "clock": profile(best, 1),
     }
 
 
@@ -165,9 +176,9 @@ _QOS_CACHE: dict[str, QoSProfile] = {}
 def qos_by_role() -> dict[str, QoSProfile]:
     """The QoS role table: role -> :class:`rclpy.qos.QoSProfile` (built on first use).
 
-    Roles: ``sensor`` and ``internal`` (best effort, keep last 20, volatile), ``command``,
-    ``estimate`` and ``diagnostics`` (reliable, keep last 10, volatile), ``clock`` (best
-    effort, keep last 1, volatile: rclpy's TimeSource subscription).
+    All volatile, keep last: ``imu`` best effort 500; ``control`` and ``internal`` reliable
+    50; ``output`` and ``diagnostics`` reliable 10; ``clock`` best effort 1 (rclpy's TimeSource
+    subscription).  ``docs/ros_interface.md`` gives the reasons.
     """
     if not _QOS_CACHE:
         _QOS_CACHE.update(_build_qos_by_role())
@@ -175,7 +186,7 @@ def qos_by_role() -> dict[str, QoSProfile]:
 
 
 def qos_for(topic_or_role: str) -> QoSProfile:
-    """The QoS profile of a default topic name (``"/wheelset/imu"``) or of a role (``"sensor"``).
+    """The QoS profile of a default topic name (``"/wheelset/imu"``) or of a role (``"imu"``).
 
     Raises
     ------
