@@ -68,6 +68,16 @@ def _records(path: Path, stats: dict[str, int]) -> Iterator[Any]:
             yield rec
 
 
+def _declare(writer: BagWriter, channel: Any, schema: Any) -> None:
+    """Add a salvaged channel to the new bag with its original schema and metadata."""
+    md = dict(channel.metadata)
+    writer.add_topic(channel.topic, schema.name if schema else "",
+                     serialization_format=channel.message_encoding,
+                     offered_qos_profiles=md.get("offered_qos_profiles", ""),
+                     type_hash=md.get("topic_type_hash", ""),
+                     schema=(schema.encoding, bytes(schema.data)) if schema else ("", b""))
+
+
 def _bag_file(path: Path) -> tuple[Path, Path]:
     """(bag directory, its single MCAP file)."""
     if not path.exists():
@@ -143,12 +153,7 @@ def recover_bag(path: str | os.PathLike[str], *, output: str | os.PathLike[str] 
                 if ch is None:
                     continue
                 if ch.id not in declared:
-                    sc = schemas.get(ch.schema_id)
-                    md = dict(ch.metadata)
-                    writer.add_topic(ch.topic, sc.name if sc else "", serialization_format=ch.message_encoding,
-                                     offered_qos_profiles=md.get("offered_qos_profiles", ""),
-                                     type_hash=md.get("topic_type_hash", ""),
-                                     schema=(sc.encoding, bytes(sc.data)) if sc else ("", b""))
+                    _declare(writer, ch, schemas.get(ch.schema_id))
                     declared.add(ch.id)
                 writer.write(ch.topic, rec.data, rec.log_time, rec.publish_time, rec.sequence)
             elif isinstance(rec, DataEnd):
@@ -158,12 +163,7 @@ def recover_bag(path: str | os.PathLike[str], *, output: str | os.PathLike[str] 
         # channels declared in the file but without a surviving message are kept too
         for ch in channels.values():
             if ch.id not in declared:
-                sc = schemas.get(ch.schema_id)
-                md = dict(ch.metadata)
-                writer.add_topic(ch.topic, sc.name if sc else "", serialization_format=ch.message_encoding,
-                                 offered_qos_profiles=md.get("offered_qos_profiles", ""),
-                                 type_hash=md.get("topic_type_hash", ""),
-                                 schema=(sc.encoding, bytes(sc.data)) if sc else ("", b""))
+                _declare(writer, ch, schemas.get(ch.schema_id))
     except BaseException:
         writer.abort()
         raise
