@@ -119,11 +119,12 @@ class Player:
             self._publish_clock(bag_ns)
             self._next_clock = now + self.clock_period
 
-    def _wait_until(self, wall_target: float, bag_at: Any) -> bool:
-        """Sleep until ``wall_target`` (monotonic), publishing /clock; False if stopped."""
+    def _wait_until(self, wall_target: float, bag_at: Any, bag_target: int) -> bool:
+        """Sleep until ``wall_target`` (monotonic), publishing /clock (never past
+        ``bag_target``, the next message's time); False if stopped."""
         while True:
             now = time.monotonic()
-            self._tick_clock(now, bag_at(now))
+            self._tick_clock(now, min(bag_at(now), bag_target))
             if now >= wall_target:
                 return not self._stop.is_set()
             until = wall_target if self._clock_pub is None else min(wall_target, self._next_clock)
@@ -150,7 +151,7 @@ class Player:
             played = 0
             for msg in self.reader.messages(list(self._pubs), start_time=begin):
                 target = wall0 + (msg.log_time - begin) / 1e9 / self.rate
-                if not self._wait_until(target, bag_at):
+                if not self._wait_until(target, bag_at, msg.log_time):
                     return total
                 self._pubs[msg.topic].publish(msg.data)
                 self.published[msg.topic] += 1
