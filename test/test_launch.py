@@ -247,9 +247,11 @@ def test_stop_escalates_to_sigkill_and_leaves_no_process(ros_domain: int) -> Non
     assert g.stop() == codes  # idempotent
 
 
-def test_missing_program_is_a_graph_error() -> None:
-    with pytest.raises(GraphError, match="'no-such-program-xyz' not found"):
-        Graph([NodeSpec("a", SLEEPER), NodeSpec("b", ["no-such-program-xyz"])]).start()
+def test_missing_program_is_a_graph_error_and_nothing_starts() -> None:
+    g = Graph([NodeSpec("a", SLEEPER), NodeSpec("b", ["no-such-program-xyz"])])
+    with pytest.raises(GraphError, match="node 'b'.*'no-such-program-xyz' not found"):
+        g.start()
+    assert g.process_groups() == [] and g.status()["a"].state == "not-started"
 
 
 SUPERVISOR = textwrap.dedent("""\

@@ -492,8 +492,9 @@ class Graph:
         atexit.register(self.stop)
         try:
             with self._lock:
-                for proc in self._procs.values():
+                for proc in self._procs.values():  # all programs exist before any starts
                     self._check_program(proc.spec)
+                for proc in self._procs.values():
                     self._spawn(proc)
         except BaseException:
             self.stop()
