@@ -9,6 +9,7 @@ each message, 128-element truncation with ``'...'``.
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -390,3 +391,30 @@ def test_echo_of_a_topic_that_never_appears_exits_2_with_one_line(ros_domain: in
     assert run.stderr.splitlines() == [
         "wheelrail-monitor echo: error: topic '/no/such/topic' did not appear within "
         "--timeout 0.5 s"]
+
+
+@pytest.mark.ros
+def test_expand_topic(ros_domain: int) -> None:
+    import rclpy
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=ros_domain)
+    try:
+        node = rclpy.create_node("probe", namespace="/ns", context=ctx)
+        assert rosutil.expand_topic(node, "imu") == "/ns/imu"
+        assert rosutil.expand_topic(node, "/wheelset/imu") == "/wheelset/imu"
+        assert rosutil.expand_topic(node, "~/x") == "/ns/probe/x"
+        for bad in ["a b", "/x//y", "x/", "9x", "{nope}"]:
+            with pytest.raises(ConfigError, match=f"invalid topic name '{re.escape(bad)}'"):
+                rosutil.expand_topic(node, bad)
+    finally:
+        ctx.try_shutdown()
+
+
+def test_echo_of_an_invalid_topic_name_exits_2_with_one_line(ros_domain: int) -> None:
+    run = subprocess.run([sys.executable, "-m", "wheelrail_monitor", "echo", "/a b"],
+                         capture_output=True, text=True, cwd=REPO, timeout=60)
+    assert run.returncode == 2
+    lines = run.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith(
+        "wheelrail-monitor echo: error: invalid topic name '/a b'")

@@ -41,6 +41,7 @@ import yaml
 from wheelrail_monitor.errors import ConfigError, GraphError
 from wheelrail_monitor.rosutil import (
     confine_dds_env,
+    expand_topic,
     message_class,
     qos_matching_publishers,
     topic_types,
@@ -342,7 +343,7 @@ def echo(topic: str, *, once: bool = False, timeout: float | None = None, csv: b
     try:
         node = rclpy.create_node(f"_wheelrail_monitor_echo_{os.getpid()}",
                                  context=context, start_parameter_services=False)
-        name = node.resolve_topic_name(topic)
+        name = expand_topic(node, topic)
         cls = message_class(_wait_type(node, name, deadline, timeout))
         if path:
             check_field_path(cls, path)

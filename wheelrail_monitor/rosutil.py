@@ -233,13 +233,24 @@ def qos_matching_publishers(node: Node, topic: str, *, depth: int = 5) -> QoSPro
 
 
 def expand_topic(node: Node, topic: str) -> str:
-    """``topic`` made absolute against the node's namespace (``imu`` -> ``/imu``)."""
+    """``topic`` made absolute against the node's namespace (``imu`` -> ``/imu``) and validated.
+
+    Raises
+    ------
+    ConfigError
+        Not a valid ROS topic name (the message names it and says why).
+    """
+    from rclpy.exceptions import InvalidTopicNameException
     from rclpy.expand_topic_name import expand_topic_name
+    from rclpy.validate_full_topic_name import validate_full_topic_name
 
     try:
-        return str(expand_topic_name(topic, node.get_name(), node.get_namespace()))
-    except ValueError as exc:
-        raise ConfigError(f"invalid topic name {topic!r}: {exc}") from None
+        name = str(expand_topic_name(topic, node.get_name(), node.get_namespace()))
+        validate_full_topic_name(name)
+    except (ValueError, InvalidTopicNameException) as exc:
+        why = str(exc).split(", at /")[0].splitlines()[0]
+        raise ConfigError(f"invalid topic name {topic!r}: {why}") from None
+    return name
 
 
 def topic_types(node: Node, topic: str) -> list[str]:
