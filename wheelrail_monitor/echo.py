@@ -339,8 +339,8 @@ def echo(topic: str, *, once: bool = False, timeout: float | None = None, csv: b
     confine_dds_env()
     previous = _interrupt_on_signals()
     context = rclpy.Context()
-    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     try:
+        rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
         node = rclpy.create_node(f"_wheelrail_monitor_echo_{os.getpid()}",
                                  context=context, start_parameter_services=False)
         name = expand_topic(node, topic)
