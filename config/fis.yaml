@@ -11,40 +11,44 @@
 # the params below (and reference_patterns, the typical residuals per rail condition) and rerun
 # `pytest test/test_fis.py`, which checks the whole chain on those patterns.
 name: wheelrail_adhesion
-description: paper FIS reconstructed (Table 2 rows 1-11 plus coverage rules 12-15)
+description: paper FIS reconstructed (Table 2, one rule per torque level) and tuned on our Kalman bank
 inference: {and: min, or: max, implication: min, aggregation: max, defuzzification: centroid}
 torque_input: torque
 
 inputs:
+  # Residual terms tuned on our Kalman bank (docs/fis.md, "Residual membership functions"):
+  # at 30-50 m/s the bank shows two signatures. Unsaturated operation (any curve, linear creep
+  # region) and saturation on dry rail: r1 about 0.1-0.26, r3 about 0.68-0.80. Saturation on
+  # wet, leaf or oil curves (peak <= 0.25): r1 about 0.45-0.75, r3 about 0.17-0.64.
+  # "Moderate or High" of r1 rises from 0.26 to 0.33; "Low or Moderate" of r3 falls from 0.62
+  # to 0.70. Each Moderate overlaps its neighbours' plateaus, so that both unions used by the
+  # rules ("Low or Moderate", "Moderate or High") are fully true away from those edges, with no
+  # dip where two terms cross.
   r1:
-    description: normalised residual of filter 1
+    description: normalised residual of filter 1 (designed on C_A, dry)
     universe: [0.0, 1.0, 0.01]
     terms:
-      # Fig. 5: 0.6 is fully High; 0.35 is half Moderate, half High.
-      Low:      {mf: trapmf, params: [0.0, 0.0, 0.12, 0.20]}
-      Moderate: {mf: trapmf, params: [0.12, 0.20, 0.25, 0.45]}
-      High:     {mf: trapmf, params: [0.25, 0.45, 1.0, 1.0]}
+      Low:      {mf: trapmf, params: [0.0, 0.0, 0.33, 0.40]}
+      Moderate: {mf: trapmf, params: [0.26, 0.33, 0.62, 0.70]}
+      High:     {mf: trapmf, params: [0.55, 0.62, 1.0, 1.0]}
   r2:
-    description: normalised residual of filter 2
+    description: normalised residual of filter 2 (designed on C_C, 10 %); not used by the rules
     universe: [0.0, 1.0, 0.01]
     terms:
-      # Table 1: 0.10-0.25 on every curve but C_H (0.40).
-      Low:      {mf: trapmf, params: [0.0, 0.0, 0.25, 0.32]}
-      Moderate: {mf: trapmf, params: [0.25, 0.32, 0.45, 0.55]}
-      High:     {mf: trapmf, params: [0.45, 0.55, 1.0, 1.0]}
+      Low:      {mf: trapmf, params: [0.0, 0.0, 0.30, 0.40]}
+      Moderate: {mf: trapmf, params: [0.30, 0.40, 0.50, 0.60]}
+      High:     {mf: trapmf, params: [0.50, 0.60, 1.0, 1.0]}
   r3:
-    description: normalised residual of filter 3
+    description: normalised residual of filter 3 (designed on C_H, 3 %)
     universe: [0.0, 1.0, 0.01]
     terms:
-      # Table 1: 0.80-0.95 on every curve but C_H (0.12).
-      Low:      {mf: trapmf, params: [0.0, 0.0, 0.20, 0.45]}
-      Moderate: {mf: trimf,  params: [0.20, 0.45, 0.75]}
-      High:     {mf: trapmf, params: [0.45, 0.75, 1.0, 1.0]}
+      Low:      {mf: trapmf, params: [0.0, 0.0, 0.40, 0.47]}
+      Moderate: {mf: trapmf, params: [0.33, 0.40, 0.62, 0.70]}
+      High:     {mf: trapmf, params: [0.55, 0.62, 1.0, 1.0]}
   r4:
-    description: normalised residual of filter 4
+    description: normalised residual of filter 4 (designed on C_F, 25 %); not used by the rules
     universe: [0.0, 1.0, 0.01]
     terms:
-      # Table 1: 0.15-0.40 on dry/wet curves, 0.2-0.6 on C_G/C_C, 0.6-0.72 on C_D/C_H.
       Low:      {mf: trapmf, params: [0.0, 0.0, 0.30, 0.40]}
       Moderate: {mf: trapmf, params: [0.30, 0.40, 0.50, 0.60]}
       High:     {mf: trapmf, params: [0.50, 0.60, 1.0, 1.0]}
@@ -105,75 +109,51 @@ adhesion_map:
 # source: a multi-word cell is the OR of its words, "Low Moderate High" is any; an O/P label
 # equal to the neighbouring row's is that row's merged cell spilling over; each row's O/P is the
 # output term of its torque level (one term per level); "To" is T0.
+
+# Table 2 as reconstructed for our bank (docs/fis.md, "Rule base"): one rule per torque level.
+# A list cell is an OR of terms (the merged cells of the paper), an absent input is "any".
+# The residual cells say whether the wheelset is in the saturation region of a low-adhesion
+# curve; at the low torque levels that is required, so that a low torque of a wheelset that is
+# merely not saturated (coasting, gentle traction) gives no estimate rather than a false
+# low-adhesion alarm. At T7/T8 the torque itself proves the adhesion is high.
 rules:
-  # printed: Low | Low High | High | Low | T8 | mu >= 40 %   (F-2 "High" = F-3 bleeding over)
-  - if: {r1: Low, r2: Low, r3: High, r4: Low, torque: T8}
+  - if: {r1: [Low, Moderate], r3: [Moderate, High], torque: T8}
     then: mu45
-    note: Table 2 row 1 (C_A, mu >= 40 %)
-  # printed: Low | Low High | High | Low Moderate | T7 | 40 % >= mu >= 20 %, mu >= 40 % (spill)
-  - if: {r1: Low, r2: Low, r3: High, r4: [Low, Moderate], torque: T7}
+    note: Table 2 row 1 (mu >= 40 %; C_A and above)
+  - if: {r1: [Low, Moderate], r3: [Moderate, High], torque: T7}
     then: mu35
-    note: Table 2 row 2 (C_E, 35 %)
-  # printed: Low | Low Moderate | High | Low | T6 | 40 % >= mu >= 20 %, mu = 20 % (spill)
-  - if: {r1: Low, r2: [Low, Moderate], r3: High, r4: Low, torque: T6}
+    note: Table 2 row 2 (40 % >= mu >= 20 %; C_E)
+  - if: {torque: T6}
     then: mu25
-    note: Table 2 row 3 (C_F, 25 %)
-  # printed: Low | Low Moderate | High | Low Moderate | T5 | mu = 20 %
-  - if: {r1: Low, r2: [Low, Moderate], r3: High, r4: [Low, Moderate], torque: T5}
+    note: Table 2 row 3 (C_F); residuals any - see docs/fis.md
+  - if: {torque: T5}
     then: mu20
-    note: Table 2 row 4 (C_B, 20 %)
-  # printed: Low | Low | High | Low Moderate High | T4 | 20 % >= mu >= 10 %, mu = 20 % (spill)
-  - if: {r1: Low, r2: Low, r3: High, r4: any, torque: T4}
+    note: Table 2 row 4 (mu = 20 %; C_B); residuals any
+  - if: {r1: [Moderate, High], r3: [Low, Moderate], torque: T4}
     then: mu15
-    note: Table 2 row 5 (C_B-like residuals at T4 torque)
-  # printed: Low Moderate | Low | Moderate High | Low Moderate High | T3 | 20 % >= mu >= 10 %
-  - if: {r1: [Low, Moderate], r2: Low, r3: [Moderate, High], r4: any, torque: T3}
+    note: Table 2 rows 5 and 7 (C_G)
+  - if: {r1: [Moderate, High], r3: [Low, Moderate], torque: T3}
     then: mu10
-    note: Table 2 row 6 (C_C, 10 %)
-  # printed: Moderate | Low | High | Low Moderate High | T4 | 20 % >= mu >= 10 %, mu = 20 % (spill)
-  - if: {r1: Moderate, r2: Low, r3: High, r4: any, torque: T4}
-    then: mu15
-    note: Table 2 row 7 (C_G, 15 %)
-  # printed: Moderate High | Low | Low Moderate | High | T2 | mu = 5 %
-  - if: {r1: [Moderate, High], r2: Low, r3: [Low, Moderate], r4: High, torque: T2}
+    note: Table 2 row 6 (20 % >= mu >= 10 %; C_C)
+  - if: {r1: [Moderate, High], r3: [Low, Moderate], torque: T2}
     then: mu05
-    note: Table 2 row 8 (C_D side of the C_D - C_H transition)
-  # printed: Moderate | Low | Moderate High | High | T2 | mu = 5 %, 10 % >= mu >= 5 % (T2-T3 range)
-  - if: {r1: Moderate, r2: Low, r3: [Moderate, High], r4: High, torque: T2}
-    then: mu05
-    note: Table 2 row 9 (C_D, 5 %)
-  # printed: High | Moderate High | Low | High | T1 | mu < 5 %, mu = 5 % (spill)
-  - if: {r1: High, r2: [Moderate, High], r3: Low, r4: High, torque: T1}
+    note: Table 2 rows 8 and 9 (mu = 5 %; C_D)
+  - if: {r1: [Moderate, High], r3: [Low, Moderate], torque: T1}
     then: mu03
-    note: Table 2 row 10 (C_H, 3 %)
-  # printed: High | Moderate High | Low | High | To | mu < 5 %
-  - if: {r1: High, r2: [Moderate, High], r3: Low, r4: High, torque: T0}
+    note: Table 2 row 10 (mu < 5 %; C_H, C_L)
+  - if: {r1: [Moderate, High], r3: [Low, Moderate], torque: T0}
     then: mu02
     note: Table 2 row 11 (below C_H)
-  # Added so that both neighbouring levels fire on the residuals between their curves (else the
-  # output jumps to one level instead of interpolating); the paper does this for T4 (rows 5, 7).
-  - if: {r1: Moderate, r2: Low, r3: [Moderate, High], r4: [Moderate, High], torque: T2}
-    then: mu05
-    note: added - C_C to C_D transition (r4 still Moderate near 7.5 %)
-  - if: {r1: [Moderate, High], r3: [Low, Moderate], r4: High, torque: T2}
-    then: mu05
-    note: added - C_D to C_H transition, any r2
-  - if: {r1: [Moderate, High], r3: [Low, Moderate], r4: High, torque: T1}
-    then: mu03
-    note: added - C_D to C_H transition, any r2
-  - if: {r1: Moderate, r2: Low, r3: High, r4: any, torque: T5}
-    then: mu20
-    note: added - C_B to C_G transition (r1 already Moderate above 15 %)
 
-# Typical residual patterns at saturation (paper Table 1; r4 ranges replaced by their midpoint),
-# in the order r1, r2, r3, r4. Used by the tests and FisDefinition.typical_residuals; retune
-# with the real Kalman bank together with the residual membership functions.
+# Typical residual patterns at saturation from our Kalman bank (30 m/s, seed 7, mean over 5 s,
+# regenerate with `python -m wheelrail_monitor.report --patterns`), in the order r1..r4.
+# Used by the tests and FisDefinition.typical_residuals. The paper's Table 1 is in docs/fis.md.
 reference_patterns:
-  - {name: C_A, adhesion: 0.40, residuals: [0.08, 0.20, 0.95, 0.25]}
-  - {name: C_E, adhesion: 0.35, residuals: [0.09, 0.20, 0.95, 0.30]}
-  - {name: C_F, adhesion: 0.25, residuals: [0.12, 0.25, 0.90, 0.20]}
-  - {name: C_B, adhesion: 0.20, residuals: [0.08, 0.20, 0.90, 0.30]}
-  - {name: C_G, adhesion: 0.15, residuals: [0.22, 0.15, 0.80, 0.40]}
-  - {name: C_C, adhesion: 0.10, residuals: [0.25, 0.10, 0.80, 0.40]}
-  - {name: C_D, adhesion: 0.05, residuals: [0.32, 0.12, 0.80, 0.625]}
-  - {name: C_H, adhesion: 0.03, residuals: [0.50, 0.40, 0.12, 0.72]}
+  - {name: C_A, adhesion: 0.40, residuals: [0.126, 0.554, 0.790, 0.230]}
+  - {name: C_E, adhesion: 0.35, residuals: [0.266, 0.538, 0.736, 0.314]}
+  - {name: C_F, adhesion: 0.25, residuals: [0.449, 0.518, 0.529, 0.500]}
+  - {name: C_B, adhesion: 0.20, residuals: [0.451, 0.519, 0.524, 0.502]}
+  - {name: C_G, adhesion: 0.15, residuals: [0.452, 0.518, 0.524, 0.502]}
+  - {name: C_C, adhesion: 0.10, residuals: [0.487, 0.501, 0.502, 0.510]}
+  - {name: C_D, adhesion: 0.05, residuals: [0.634, 0.414, 0.346, 0.554]}
+  - {name: C_H, adhesion: 0.03, residuals: [0.555, 0.468, 0.435, 0.533]}

@@ -23,9 +23,12 @@ through a first-order filter). States:
 
 * ``SEEK``: ``s_ref`` ramps up at ``ramp_rate`` (default 8 %/s of creepage; lower at low
   adhesion and high speed, see :meth:`TractionController._rate_cap`) while the maximum of
-  ``mu_hat`` and the creepage where it occurred are tracked. When ``mu_hat`` has fallen a
-  relative ``drop`` (default 0.4 %) below its maximum, the wheelset is just past the peak:
-  go to ``HOLD`` with the creepage of the maximum as target.
+  ``mu_hat`` and the creepage where it occurred are tracked; after a restart only from the
+  moment the creepage follows the reference (within ``track_tolerance``, and not before
+  ``seek_blank``): in the transient the observer carries inertial errors. When ``mu_hat`` has stayed a relative ``drop`` (default 0.4 %) below its
+  maximum for ``drop_time`` with the creepage at least ``drop_creep`` past the maximum's, the
+  wheelset is just past the peak: go to ``HOLD`` with the
+  creepage of the maximum as target.
 * ``HOLD``: ``s_ref`` slews to the target at ``slew_rate`` and stays; once the creepage follows
   it, ``settle_time`` has passed and the observer is quiet (inertial torque and filter lag
   below a quarter of the change threshold), the low-passed ``mu_hat`` is taken as the held value and
@@ -99,6 +102,12 @@ class PiTuning:
         BACKOFF ends only when the creepage is within this of s_ref [-].
     seek_blank : float
         After a restart, SEEK ignores mu_hat for this long (start-of-ramp transient) [s].
+    drop_time : float
+        The drop below the maximum must last this long to end SEEK [s].
+    drop_creep : float
+        ... and the creepage must be at least this far past the maximum's [-] (a real peak
+        passage, not an observer transient).
+
     """
 
     crossover: float = 40.0
@@ -117,16 +126,19 @@ class PiTuning:
     max_creep: float = 0.15
     track_tolerance: float = 0.003
     seek_blank: float = 0.05
+    drop_time: float = 0.015
+    drop_creep: float = 0.0015
 
     def __post_init__(self) -> None:
         for name in ("crossover", "integral_corner", "rate_limit", "cut_rate", "ramp_rate", "drop", "change",
-                     "observer_tau", "max_creep", "slew_rate", "mu_filter_tau", "track_tolerance"):
+                     "observer_tau", "max_creep", "slew_rate", "mu_filter_tau", "track_tolerance",
+                     "drop_creep"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"PiTuning.{name} must be a positive number, got {v!r}")
         if not 0.0 < self.restart_fraction < 1.0:
             raise ValueError(f"PiTuning.restart_fraction must be in (0, 1), got {self.restart_fraction!r}")
-        for name in ("change_time", "settle_time"):
+        for name in ("change_time", "settle_time", "seek_blank", "drop_time"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"PiTuning.{name} must be >= 0, got {getattr(self, name)!r}")
 
@@ -168,6 +180,9 @@ class TractionController:
         self._hold_since = 0.0
         self._armed = False
         self._seek_since = 0.0
+        self._drop_since: float | None = None
+        self._locked = True
+        self._limited = False
         self._v = 1.0
         self._t: float | None = None
         self._w: float | None = None
@@ -220,6 +235,7 @@ class TractionController:
         raw = kp * e + self.integral + ki * e * dt
         limited = min(max(raw, 0.0), p.max_torque)
         limited = min(max(limited, self.torque - k.cut_rate * dt), self.torque + k.rate_limit * dt)
+        self._limited = raw > limited
         if limited == raw or (raw > limited and e < 0) or (raw < limited and e > 0):
             self.integral += ki * e * dt  # conditional integration (anti-windup)
         self.torque = limited
@@ -250,12 +266,26 @@ class TractionController:
         k = self.tuning
         mu = self.mu_hat
         if self.mode is Mode.SEEK:
-            self.s_ref = min(self.s_ref + min(k.ramp_rate, self._rate_cap()) * dt, k.max_creep)
-            if t - self._seek_since < k.seek_blank:
-                return  # let the start-of-ramp transient pass before tracking the maximum
+            # While the torque is held back by its rate or magnitude limit the ramp waits
+            # (reference anti-windup): otherwise it would run off into the falling region.
+            if not self._limited:
+                self.s_ref = min(self.s_ref + min(k.ramp_rate, self._rate_cap()) * dt, k.max_creep)
+            if not self._locked:
+                # start-of-ramp transient, or the wheelset still above the reference (slowing
+                # down after a slip): mu_hat then carries inertial errors, so neither a maximum
+                # nor a drop counts
+                self._locked = t - self._seek_since >= k.seek_blank and creep <= self.s_ref + k.track_tolerance
+                if not self._locked:
+                    return
             if mu > self.mu_max:
                 self.mu_max, self.s_at_max = mu, creep
-            elif self.mu_max > 0 and mu < self.mu_max * (1.0 - k.drop):
+                self._drop_since = None
+            elif self.mu_max > 0 and mu < self.mu_max * (1.0 - k.drop) and creep > self.s_at_max + k.drop_creep:
+                if self._drop_since is None:
+                    self._drop_since = t
+                if t - self._drop_since < k.drop_time:
+                    return
+                self._drop_since = None
                 self.mode = Mode.HOLD
                 self.s_target = self.s_at_max
                 self.mu_hold = self.mu_max
@@ -268,6 +298,7 @@ class TractionController:
             if self._slew(dt) and creep <= self.s_ref + k.track_tolerance:
                 self.mode = Mode.SEEK
                 self._seek_since = t
+                self._locked = False
                 self.mu_max, self.s_at_max = -1.0, self.s_ref
             return
         # HOLD: reach the target, settle, take the held adhesion, then watch for a change.

@@ -265,7 +265,9 @@ def run_lockstep(params: WheelsetParams, scenario: Scenario, *, imu: ImuModel | 
     rows: list[Estimate] = []
     truth: list[float] = []
     curve: list[str] = []
-    torque = 0.0
+    # The controller sees the initial state at t = 0 as its first sample, as traction_pi does
+    # in the graph (the simulator publishes the speeds at t = 0 before the first step).
+    torque = ctl.update(0.0, sim.x[0], sim.x[1], sim.x[3])
     for _ in range(int(round(scenario.duration / sim.dt))):
         s = sim.step(torque)
         if record is not None:
