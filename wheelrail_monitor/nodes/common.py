@@ -1,0 +1,318 @@
+"""What every node of the graph shares: main() shape, parameters, QoS, draining, diagnostics.
+
+Nodes are thin: they declare parameters (with descriptors), validate them into the core's
+typed configuration, convert messages to numbers and back, and call the ROS-free core.
+
+Draining subscriptions
+----------------------
+An rclpy executor wakes up once per arriving message; at 1 kHz that alone costs about a
+third of a core per subscription. High-rate inputs therefore use
+:class:`DrainingSubscription`: the subscription lives on a companion node that no executor
+waits on (DDS still receives into its queue), and a timer of the owning node takes every
+queued message at once every ``poll_period`` (default 2 ms). Messages are handled in order and
+none is lost as long as the queue depth covers a poll period plus any scheduling stall.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+from wheelrail_monitor.errors import ConfigError, WheelrailError
+from wheelrail_monitor.rosutil import confine_dds_env
+
+import rclpy
+from builtin_interfaces.msg import Time as TimeMsg
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+__all__ = [
+    "QOS",
+    "stamp_to_float",
+    "float_to_stamp",
+    "Params",
+    "DrainingSubscription",
+    "diagnostic_status",
+    "steady_clock",
+    "GraphNode",
+    "run_node",
+    "OK",
+    "WARN",
+    "ERROR",
+    "STALE",
+    "LEVEL_NAMES",
+]
+
+#: diagnostic_msgs/DiagnosticStatus levels as ints (the message field is a byte).
+OK, WARN, ERROR, STALE = (int.from_bytes(b, "little") for b in (
+    DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR, DiagnosticStatus.STALE))
+LEVEL_NAMES = {OK: "OK", WARN: "WARN", ERROR: "ERROR", STALE: "STALE"}
+
+
+def _qos(reliability: ReliabilityPolicy, depth: int) -> QoSProfile:
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=reliability,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+#: QoS per topic of the graph (docs/ros_interface.md, "QoS of the node graph").
+QOS: dict[str, QoSProfile] = {
+    # IMU stream: best effort (sensor data, REP 2003), a deep queue so that a draining
+    # subscriber loses nothing through a scheduling stall of up to 0.5 s at 1 kHz.
+    "imu": _qos(ReliabilityPolicy.BEST_EFFORT, 500),
+    # The traction control loop: every sample matters and the simulator waits for the reply.
+    "control": _qos(ReliabilityPolicy.RELIABLE, 50),
+    # Internal estimator topics (residual batches, windowed RMS): reliable, no loss.
+    "internal": _qos(ReliabilityPolicy.RELIABLE, 50),
+    # Outputs for people and tools: reliable, keep last 10.
+    "output": _qos(ReliabilityPolicy.RELIABLE, 10),
+    "diagnostics": _qos(ReliabilityPolicy.RELIABLE, 10),
+}
+
+
+def stamp_to_float(stamp: TimeMsg) -> float:
+    """``builtin_interfaces/Time`` to seconds."""
+    return stamp.sec + 1e-9 * stamp.nanosec
+
+
+def float_to_stamp(t: float, out: TimeMsg | None = None) -> TimeMsg:
+    """Seconds to ``builtin_interfaces/Time`` (rounded to the nanosecond)."""
+    ns = int(round(t * 1e9))
+    msg = out if out is not None else TimeMsg()
+    msg.sec, msg.nanosec = divmod(ns, 1_000_000_000)
+    return msg
+
+
+T = TypeVar("T")
+
+
+class Params:
+    """Declare parameters with descriptors and read them back typed.
+
+    Every ``float_`` / ``int_`` / ``bool_`` / ``str_`` call declares a read-only parameter
+    with its description and range; a value out of range is reported as a
+    :class:`~wheelrail_monitor.errors.ConfigError` naming the node and the parameter.
+    """
+
+    def __init__(self, node: Node) -> None:
+        self.node = node
+
+    def _declare(self, name: str, default: Any, descriptor: ParameterDescriptor) -> Any:
+        from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+
+        try:
+            p = self.node.declare_parameter(name, default, descriptor)
+        except InvalidParameterValueException as exc:
+            raise ConfigError(f"node '{self.node.get_name()}': parameter '{name}': {exc}") from None
+        except InvalidParameterTypeException as exc:
+            raise ConfigError(f"node '{self.node.get_name()}': parameter '{name}' has the wrong type: "
+                              f"{exc}") from None
+        return p.value
+
+    def float_(self, name: str, default: float, description: str, lo: float, hi: float) -> float:
+        """A floating-point parameter in ``[lo, hi]``."""
+        d = ParameterDescriptor(description=description, read_only=True,
+                                floating_point_range=[FloatingPointRange(from_value=lo, to_value=hi, step=0.0)])
+        v = self._declare(name, float(default), d)
+        if isinstance(v, int) and not isinstance(v, bool):
+            v = float(v)
+        if not isinstance(v, float) or not math.isfinite(v) or not lo <= v <= hi:
+            raise ConfigError(f"node '{self.node.get_name()}': parameter '{name}' = {v!r} must be a number "
+                              f"in [{lo:g}, {hi:g}]")
+        return v
+
+    def int_(self, name: str, default: int, description: str, lo: int, hi: int) -> int:
+        """An integer parameter in ``[lo, hi]``."""
+        d = ParameterDescriptor(description=description, read_only=True,
+                                integer_range=[IntegerRange(from_value=lo, to_value=hi, step=1)])
+        v = self._declare(name, int(default), d)
+        if not isinstance(v, int) or isinstance(v, bool) or not lo <= v <= hi:
+            raise ConfigError(f"node '{self.node.get_name()}': parameter '{name}' = {v!r} must be an "
+                              f"integer in [{lo}, {hi}]")
+        return v
+
+    def bool_(self, name: str, default: bool, description: str) -> bool:
+        """A boolean parameter."""
+        v = self._declare(name, bool(default), ParameterDescriptor(description=description, read_only=True))
+        if not isinstance(v, bool):
+            raise ConfigError(f"node '{self.node.get_name()}': parameter '{name}' = {v!r} must be true or false")
+        return v
+
+    def str_(self, name: str, default: str, description: str, choices: Sequence[str] | None = None) -> str:
+        """A string parameter, optionally one of ``choices``."""
+        extra = f" (one of: {', '.join(choices)})" if choices else ""
+        v = self._declare(name, str(default), ParameterDescriptor(description=description + extra, read_only=True))
+        if not isinstance(v, str) or (choices is not None and v not in choices):
+            raise ConfigError(f"node '{self.node.get_name()}': parameter '{name}' = {v!r} must be a string"
+                              f"{extra}")
+        return v
+
+    def str_list(self, name: str, default: Sequence[str], description: str) -> list[str]:
+        """A string-array parameter."""
+        v = self._declare(name, list(default), ParameterDescriptor(description=description, read_only=True))
+        if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
+            raise ConfigError(f"node '{self.node.get_name()}': parameter '{name}' = {v!r} must be a list of strings")
+        return list(v)
+
+
+class DrainingSubscription:
+    """A subscription whose queue is emptied by a timer instead of one wake-up per message.
+
+    Parameters
+    ----------
+    owner : Node
+        The node whose timer drains the queue (and whose context is used).
+    msg_type : type
+        Message class.
+    topic : str
+        Topic name (remapping rules of the process apply as for any subscription).
+    qos : QoSProfile
+        Subscription QoS; its depth must cover a poll period plus stalls.
+    callback : callable(msg)
+        Called for every message, in arrival order.
+    poll_period : float
+        Seconds between two drains.
+    """
+
+    def __init__(self, owner: Node, msg_type: type, topic: str, qos: QoSProfile,
+                 callback: Callable[[Any], None], poll_period: float) -> None:
+        self._io = rclpy.create_node(f"{owner.get_name()}_io", namespace=owner.get_namespace(),
+                                     context=owner.context, start_parameter_services=False,
+                                     enable_rosout=False)
+        self._type = msg_type
+        self._sub = self._io.create_subscription(msg_type, topic, lambda _m: None, qos)
+        self._callback = callback
+        self.taken = 0
+        self.topic = self._sub.topic_name
+        self._timer = owner.create_timer(poll_period, self.drain, clock=steady_clock())
+
+    def drain(self) -> int:
+        """Take and handle every queued message; returns how many."""
+        n = 0
+        take = self._sub.handle.take_message
+        while True:
+            r = take(self._type, False)
+            if r is None:
+                break
+            n += 1
+            self._callback(r[0])
+        self.taken += n
+        return n
+
+    def publisher_count(self) -> int:
+        """Publishers matched on the topic."""
+        return self._sub.get_publisher_count() if hasattr(self._sub, "get_publisher_count") else \
+            self._io.count_publishers(self.topic)
+
+    def destroy(self) -> None:
+        """Destroy the companion node."""
+        self._timer.cancel()
+        self._io.destroy_node()
+
+
+def steady_clock() -> Any:
+    """A steady (monotonic wall) clock for timers that must run whatever the ROS time does."""
+    from rclpy.clock import Clock, ClockType
+
+    return Clock(clock_type=ClockType.STEADY_TIME)
+
+
+def diagnostic_status(name: str, level: int, message: str, values: dict[str, Any], hardware_id: str = ""
+                      ) -> DiagnosticStatus:
+    """A ``diagnostic_msgs/DiagnosticStatus`` with key/value pairs (values formatted as text)."""
+    st = DiagnosticStatus()
+    st.level = bytes([level])
+    st.name = name
+    st.message = message
+    st.hardware_id = hardware_id
+    st.values = [KeyValue(key=k, value=(f"{v:.6g}" if isinstance(v, float) else str(v))) for k, v in values.items()]
+    return st
+
+
+class GraphNode(Node):
+    """Base class of the graph's nodes: typed parameters, diagnostics publisher, ``finished`` flag."""
+
+    def __init__(self, name: str, **kwargs: Any) -> None:
+        super().__init__(name, **kwargs)
+        self.params = Params(self)
+        self.finished = False
+        self.exit_code = 0
+        self._diag_pub: Any = None
+        self._drains: list[DrainingSubscription] = []
+
+    def draining(self, msg_type: type, topic: str, qos: QoSProfile, callback: Callable[[Any], None],
+                 poll_period: float) -> DrainingSubscription:
+        """Create a :class:`DrainingSubscription` owned by this node."""
+        d = DrainingSubscription(self, msg_type, topic, qos, callback, poll_period)
+        self._drains.append(d)
+        return d
+
+    def publish_diagnostics(self, statuses: list[DiagnosticStatus], stamp: TimeMsg | None = None) -> None:
+        """Publish on ``/diagnostics`` (created on first use)."""
+        if self._diag_pub is None:
+            self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", QOS["diagnostics"])
+        arr = DiagnosticArray()
+        arr.header.stamp = stamp if stamp is not None else self.get_clock().now().to_msg()
+        arr.status = statuses
+        self._diag_pub.publish(arr)
+
+    def destroy_node(self) -> None:  # type: ignore[override]
+        for d in self._drains:
+            d.destroy()
+        self._drains.clear()
+        super().destroy_node()
+
+
+@dataclass
+class NodeRun:
+    """Outcome of :func:`spin_nodes`."""
+
+    exit_code: int
+
+
+def spin_nodes(nodes: Sequence[GraphNode], *, stop_when: Callable[[], bool] | None = None) -> int:
+    """Spin nodes on one single-threaded executor until shutdown or ``stop_when()``."""
+    ex = SingleThreadedExecutor(context=nodes[0].context)
+    for n in nodes:
+        ex.add_node(n)
+    try:
+        while rclpy.ok(context=nodes[0].context):
+            ex.spin_once(timeout_sec=0.1)
+            if stop_when is not None and stop_when():
+                break
+    finally:
+        for n in nodes:
+            ex.remove_node(n)
+        ex.shutdown(timeout_sec=1.0)
+    return max((n.exit_code for n in nodes), default=0)
+
+
+def run_node(factory: Callable[[], GraphNode], args: Sequence[str] | None = None) -> int:
+    """The Jazzy ``main()`` shape for one node: init, spin, clean shutdown, exit status.
+
+    Configuration errors become one logged line and exit status 2 (no traceback). The node
+    ends when it sets ``finished`` (the simulator at the end of its scenario), on Ctrl-C or
+    SIGTERM, or on an external shutdown.
+    """
+    confine_dds_env()
+    rclpy.init(args=list(sys.argv if args is None else args))
+    node: GraphNode | None = None
+    code = 0
+    try:
+        node = factory()
+        code = spin_nodes([node], stop_when=lambda: node is not None and node.finished)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = 0
+    except WheelrailError as exc:
+        sys.stderr.write(f"error: {exc}\n")
+        code = 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

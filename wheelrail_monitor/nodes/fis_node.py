@@ -1,0 +1,215 @@
+"""``fis_estimator``: windowed residuals and torque to the adhesion estimate, over ``fis``.
+
+Subscribes
+
+* ``/estimator/residual_rms`` (``std_msgs/Float64MultiArray`` ``[t, r_1..r_4, full]``, reliable);
+* ``/traction/torque`` (``geometry_msgs/WrenchStamped``, ``wrench.torque.y`` [N m], reliable):
+  the torque, stamped with the sample it answers; windowed by stamp;
+* ``/traction/torque_cmd`` (``std_msgs/Float64``): used only while no stamped torque arrives
+  (e.g. a bag from another controller); such values are stamped on receipt with the last
+  residual time.
+
+Publishes
+
+* ``/adhesion/estimate`` (``std_msgs/Float64``, reliable): the adhesion level as a fraction
+  (CONTRACT), once per residual message with a full window and a rule that fired; never a
+  non-finite value;
+* ``/adhesion/level`` (``std_msgs/Float64``): the raw FIS output (0-100);
+* ``/adhesion/valid`` (``std_msgs/Bool``): true with every estimate, false while the estimate
+  is withheld (warming up, inputs inconsistent, inputs stale);
+* ``/diagnostics`` every ``diagnostics_period`` and at once on a change of level:
+  OK (estimate at or above ``low_adhesion_threshold``), WARN (low adhesion, or degraded
+  input), ERROR (no rule fires for the inputs for more than ``error_after`` s), STALE (no
+  residual input for ``stale_timeout`` s of wall time: the IMU or a node upstream stopped).
+
+The torque input is the mean torque ratio ``T / (W r0)`` of the torques applied during the
+last ``torque_window`` seconds, i.e. of the stamped torques in ``(t - torque_window - dt/2,
+t - dt/2]`` (the torque answering sample k acts from sample k+1 on; ``dt = 1/rate``). A residual
+message waits (at most ``torque_wait`` s of wall time) until the torque answering its last
+sample has arrived, so the estimate does not depend on message timing.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from typing import Any
+
+from geometry_msgs.msg import WrenchStamped
+from std_msgs.msg import Bool, Float64, Float64MultiArray
+
+from wheelrail_monitor.fis import FuzzyEngine, load_fis
+from wheelrail_monitor.nodes.common import (ERROR, OK, QOS, STALE, WARN, GraphNode, diagnostic_status,
+                                            float_to_stamp, run_node, stamp_to_float, steady_clock)
+from wheelrail_monitor.params import load_params
+
+__all__ = ["FisEstimatorNode", "main"]
+
+_NAME = "wheelrail_monitor: adhesion"
+
+
+class FisEstimatorNode(GraphNode):
+    """See module docstring."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("fis_estimator", **kwargs)
+        P = self.params
+        fis_file = P.str_("fis_file", "", "FIS definition YAML (empty: config/fis.yaml)")
+        wheelset_file = P.str_("wheelset_file", "", "wheelset parameter YAML (empty: config/wheelset.yaml)")
+        self.rate = P.float_("rate", 200.0, "IMU sampling rate [Hz]", 10.0, 2000.0)
+        self.control_rate = P.float_("control_rate", 200.0, "traction control rate [Hz]", 1.0, 2000.0)
+        self.torque_window = P.float_("torque_window", 0.25, "averaging window of the torque input [s]", 0.0, 10.0)
+        self.torque_wait = P.float_("torque_wait", 0.5, "wall seconds a residual message waits for its torque",
+                                    0.0, 10.0)
+        self.low = P.float_("low_adhesion_threshold", 0.08, "estimates below this are WARN (low adhesion)", 0.0, 1.0)
+        self.stale_timeout = P.float_("stale_timeout", 0.5, "no input for this long (wall s) is STALE", 0.05, 60.0)
+        self.error_after = P.float_("error_after", 1.0, "no rule firing for this long (s of data) is ERROR",
+                                    0.0, 60.0)
+        self.diag_period = P.float_("diagnostics_period", 1.0, "seconds between diagnostics", 0.1, 60.0)
+        self.engine = FuzzyEngine(load_fis(fis_file or None))
+        p = load_params(wheelset_file or None)
+        self._norm = 1.0 / (p.axle_load * p.r0)
+        self.pub_est = self.create_publisher(Float64, "/adhesion/estimate", QOS["output"])
+        self.pub_level = self.create_publisher(Float64, "/adhesion/level", QOS["output"])
+        self.pub_valid = self.create_publisher(Bool, "/adhesion/valid", QOS["output"])
+        self.create_subscription(Float64MultiArray, "/estimator/residual_rms", self._on_rms, QOS["internal"])
+        self.create_subscription(WrenchStamped, "/traction/torque", self._on_torque, QOS["control"])
+        self.create_subscription(Float64, "/traction/torque_cmd", self._on_torque_cmd, QOS["control"])
+        self._torques: deque[tuple[float, float]] = deque()
+        self._t_torque = -math.inf        # newest torque stamp seen
+        self._stamped_seen = 0.0          # wall time of the last stamped torque
+        self._pending: deque[tuple[float, list[float], bool, float]] = deque()
+        self._t_rms = -math.inf
+        self._last_input_wall = time.monotonic()
+        self._no_rule_since: float | None = None
+        self.estimate: float | None = None
+        self.level_now = STALE
+        self.message = "waiting for input"
+        self.published = 0
+        self.withheld = 0
+        self.create_timer(self.diag_period, self._diagnostics, clock=steady_clock())
+        self.create_timer(0.1, self._watchdog, clock=steady_clock())
+
+    # -- inputs ---------------------------------------------------------------------------
+    def _on_torque(self, msg: WrenchStamped) -> None:
+        x = msg.wrench.torque.y
+        if not math.isfinite(x):
+            return
+        self._stamped_seen = time.monotonic()
+        self._add_torque(stamp_to_float(msg.header.stamp), x * self._norm)
+
+    def _on_torque_cmd(self, msg: Float64) -> None:
+        if time.monotonic() - self._stamped_seen < 1.0 or not math.isfinite(msg.data):
+            return
+        t = self._t_rms if self._t_rms > -math.inf else 0.0
+        self._add_torque(max(t, self._t_torque), msg.data * self._norm)
+
+    def _add_torque(self, t: float, ratio: float) -> None:
+        if t < self._t_torque:
+            return  # out of order: ignore
+        self._torques.append((t, ratio))
+        self._t_torque = t
+        horizon = t - self.torque_window - 5.0 / self.rate - 1.0
+        while self._torques and self._torques[0][0] < horizon:
+            self._torques.popleft()
+        self._process()
+
+    def _on_rms(self, msg: Float64MultiArray) -> None:
+        d = list(msg.data)
+        if len(d) != 6 or not all(math.isfinite(x) for x in d):
+            self.get_logger().warning(f"ignoring a residual-RMS message {d!r}", throttle_duration_sec=5.0)
+            return
+        self._last_input_wall = time.monotonic()
+        self._t_rms = d[0]
+        self._pending.append((d[0], d[1:5], d[5] > 0.5, time.monotonic()))
+        self._process()
+
+    # -- estimate -------------------------------------------------------------------------
+    def _torque_for(self, t: float) -> float:
+        half = 0.5 / self.rate
+        lo, hi = t - self.torque_window - half, t - half
+        vals = [r for (s, r) in self._torques if lo < s <= hi]
+        if vals:
+            return sum(vals) / len(vals)
+        before = [r for (s, r) in self._torques if s <= hi]
+        return before[-1] if before else 0.0
+
+    def _needed_torque_stamp(self, t: float) -> float:
+        """Stamp of the last torque that acts on the window ending at ``t`` (a control instant)."""
+        return math.floor((t - 0.5 / self.rate) * self.control_rate + 1e-6) / self.control_rate
+
+    def _process(self) -> None:
+        now = time.monotonic()
+        while self._pending:
+            t, r, full, arrived = self._pending[0]
+            have_torque = self._t_torque >= self._needed_torque_stamp(t) - 1e-9 or not self._torques
+            if not have_torque and now - arrived < self.torque_wait:
+                return
+            self._pending.popleft()
+            self._estimate(t, r, full, self._torque_for(t))
+
+    def _estimate(self, t: float, r: list[float], full: bool, torque: float) -> None:
+        if not full:
+            self._set(OK if self.estimate is None else self.level_now, "warming up (residual window not full)")
+            self.pub_valid.publish(Bool(data=False))
+            return
+        level = self.engine.evaluate(r1=r[0], r2=r[1], r3=r[2], r4=r[3], torque=torque)
+        if not math.isfinite(level):
+            self.withheld += 1
+            if self._no_rule_since is None:
+                self._no_rule_since = t
+            if t - self._no_rule_since >= self.error_after:
+                self._set(ERROR, "no fuzzy rule fires for the residual pattern and torque "
+                                 f"(r = {', '.join(f'{x:.2f}' for x in r)}, torque ratio {torque:.3f}): "
+                                 "the wheelset may not be in the saturation region")
+            self.pub_valid.publish(Bool(data=False))
+            return
+        self._no_rule_since = None
+        mu = float(self.engine.to_adhesion(level))
+        self.estimate = mu
+        self.pub_est.publish(Float64(data=mu))
+        self.pub_level.publish(Float64(data=level))
+        self.pub_valid.publish(Bool(data=True))
+        self.published += 1
+        self._stamp = t
+        if mu < self.low:
+            self._set(WARN, f"low adhesion: {100 * mu:.1f} % (below {100 * self.low:.0f} %)")
+        else:
+            self._set(OK, f"adhesion {100 * mu:.1f} %")
+        self._r, self._torque = r, torque
+
+    # -- diagnostics ----------------------------------------------------------------------
+    def _set(self, level: int, message: str) -> None:
+        changed = level != self.level_now
+        self.level_now, self.message = level, message
+        if changed:
+            self._diagnostics()
+
+    def _watchdog(self) -> None:
+        if time.monotonic() - self._last_input_wall > self.stale_timeout and self.level_now != STALE:
+            self.level_now = STALE
+            self.message = (f"no residual input for {self.stale_timeout:g} s: the IMU or an upstream node "
+                            "stopped; estimate withheld")
+            self.pub_valid.publish(Bool(data=False))
+            self._diagnostics()
+
+    def _diagnostics(self) -> None:
+        values: dict[str, Any] = {"estimate": self.estimate if self.estimate is not None else "none",
+                                  "published": self.published, "withheld": self.withheld,
+                                  "low_adhesion_threshold": self.low}
+        if hasattr(self, "_r"):
+            values.update({f"r{i + 1}": x for i, x in enumerate(self._r)})
+            values["torque_ratio"] = self._torque
+        stamp = float_to_stamp(self._t_rms) if self._t_rms > -math.inf else None
+        self.publish_diagnostics([diagnostic_status(_NAME, self.level_now, self.message, values)], stamp=stamp)
+
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console script ``fis_estimator``."""
+    return run_node(FisEstimatorNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,145 @@
+"""``kalman_bank``: IMU samples to filter residuals (eq. 2-3), a thin node over ``kalman.KalmanBank``.
+
+Subscribes ``/wheelset/imu`` (``sensor_msgs/Imu``, drained every ``poll_period``; QoS best
+effort, keep last 500) and ``/vehicle/speed`` (``geometry_msgs/TwistStamped``, drained; the
+speed schedules the gains). Publishes ``/estimator/residuals``
+(``std_msgs/Float64MultiArray``, reliable): every ``decimation`` IMU samples one message with a
+``samples x (1 + n)`` matrix, rows ``[t, E_1, ..., E_n]`` (``t`` the IMU stamp [s]), the layout
+dims labelled ``sample`` and ``t,E1..En``.
+
+Input checks (an IMU sample is *rejected*, not used, when): a value is NaN or infinite, a
+magnitude is beyond ``max_yaw_rate`` / ``max_lat_acc``, its stamp is not after the previous one
+(duplicate or out of order), or its ``frame_id`` differs from ``frame_id`` (when set). A gap
+longer than ``gap_reset`` seconds resets the filters (their states no longer describe the
+wheelset). Every rejection is counted and reported on ``/diagnostics`` (WARN, naming the input
+and the reason) once per ``diagnostics_period``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from typing import Any
+
+from geometry_msgs.msg import TwistStamped
+from sensor_msgs.msg import Imu
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from wheelrail_monitor.imu import ImuModel
+from wheelrail_monitor.kalman import DESIGN_CURVES, BankConfig, KalmanBank
+from wheelrail_monitor.nodes.common import OK, QOS, WARN, GraphNode, diagnostic_status, run_node, stamp_to_float
+from wheelrail_monitor.params import load_params
+
+__all__ = ["KalmanBankNode", "main"]
+
+
+class KalmanBankNode(GraphNode):
+    """See module docstring."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("kalman_bank", **kwargs)
+        P = self.params
+        rate = P.float_("rate", 200.0, "IMU sampling rate the filters are discretised for [Hz]", 10.0, 2000.0)
+        self.decimation = P.int_("decimation", 10, "IMU samples per residual message", 1, 10000)
+        poll = P.float_("poll_period", 0.002, "seconds between two drains of the input queues", 0.0005, 0.1)
+        cfg = BankConfig(
+            design_curves=tuple(P.str_list("design_curves", list(DESIGN_CURVES), "design curves of filters 1..n")),
+            operating_fraction=P.float_("operating_fraction", 0.99,
+                                        "operating point on each design curve, fraction of its peak", 0.5, 1.0),
+            model_noise=P.float_("model_noise", 1e-6, "model-error intensity [(m/s^2)^2 s]", 0.0, 1.0),
+            track_noise_scale=P.float_("track_noise_scale", 0.01, "multiplier on the track-input intensity",
+                                       1e-9, 1e3),
+            speed_min=P.float_("speed_min", 3.0, "below this speed the filters hold [m/s]", 0.1, 50.0),
+        )
+        self.default_speed = P.float_("initial_speed", 30.0, "speed until the first speed message [m/s]", 0.0, 120.0)
+        self.max_yaw = P.float_("max_yaw_rate", 2.0, "yaw rates beyond this are rejected [rad/s]", 0.01, 100.0)
+        self.max_acc = P.float_("max_lat_acc", 50.0, "lateral accelerations beyond this are rejected [m/s^2]",
+                                0.1, 1000.0)
+        self.frame_id = P.str_("frame_id", "", "expected frame_id of the IMU (empty: any)")
+        self.gap_reset = P.float_("gap_reset", 0.1, "a gap longer than this resets the filters [s]", 0.0, 60.0)
+        self.diag_period = P.float_("diagnostics_period", 1.0, "seconds between diagnostics", 0.1, 60.0)
+        wheelset_file = P.str_("wheelset_file", "", "wheelset parameter YAML (empty: config/wheelset.yaml)")
+        self.bank = KalmanBank(load_params(wheelset_file or None), ImuModel(rate=rate), config=cfg)
+        self.bank.gains(self.default_speed)  # design the schedule cell of the start speed now
+
+        self.pub = self.create_publisher(Float64MultiArray, "/estimator/residuals", QOS["internal"])
+        self.sub_imu = self.draining(Imu, "/wheelset/imu", QOS["imu"], self._on_imu, poll)
+        self.sub_speed = self.draining(TwistStamped, "/vehicle/speed", QOS["control"], self._on_speed, poll)
+        self.speed = self.default_speed
+        self._rows: list[float] = []
+        self._t_last = -math.inf
+        self.accepted = 0
+        self.rejected: Counter[str] = Counter()
+        self._rejected_reported: Counter[str] = Counter()
+        self.resets = 0
+        n = self.bank.n
+        self._msg = Float64MultiArray()
+        self._msg.layout.dim = [MultiArrayDimension(label="sample", size=self.decimation, stride=self.decimation * (n + 1)),
+                                MultiArrayDimension(label="t," + ",".join(f"E{i + 1}" for i in range(n)),
+                                                    size=n + 1, stride=n + 1)]
+        self.create_timer(self.diag_period, self._diagnostics)
+
+    def _on_speed(self, msg: TwistStamped) -> None:
+        v = msg.twist.linear.x
+        if math.isfinite(v) and 0.0 <= v <= 150.0:
+            self.speed = v
+        else:
+            self.rejected["speed: out of range or not finite"] += 1
+
+    def _reject(self, why: str) -> None:
+        self.rejected[why] += 1
+
+    def _on_imu(self, msg: Imu) -> None:
+        t = stamp_to_float(msg.header.stamp)
+        w = msg.angular_velocity.z
+        a = msg.linear_acceleration.y
+        if not (math.isfinite(w) and math.isfinite(a)):
+            return self._reject("imu: non-finite value")
+        if abs(w) > self.max_yaw or abs(a) > self.max_acc:
+            return self._reject("imu: magnitude out of range")
+        if t <= self._t_last:
+            return self._reject("imu: stamp not increasing (duplicate or out of order)")
+        if self.frame_id and msg.header.frame_id != self.frame_id:
+            return self._reject(f"imu: frame_id '{msg.header.frame_id}' is not '{self.frame_id}'")
+        if self.gap_reset > 0 and self._t_last > -math.inf and t - self._t_last > self.gap_reset:
+            self.bank.reset()
+            self.resets += 1
+            self._flush()
+        self._t_last = t
+        e = self.bank.update(w, a, self.speed)
+        self._rows.append(t)
+        self._rows.extend(e.tolist())
+        self.accepted += 1
+        if len(self._rows) >= self.decimation * (self.bank.n + 1):
+            self._flush()
+
+    def _flush(self) -> None:
+        if not self._rows:
+            return
+        n = self.bank.n
+        self._msg.layout.dim[0].size = len(self._rows) // (n + 1)
+        self._msg.layout.dim[0].stride = len(self._rows)
+        self._msg.data = self._rows
+        self.pub.publish(self._msg)
+        self._rows = []
+
+    def _diagnostics(self) -> None:
+        new = {k: v - self._rejected_reported[k] for k, v in self.rejected.items() if v > self._rejected_reported[k]}
+        self._rejected_reported.update(new)
+        values: dict[str, Any] = {"accepted": self.accepted, "resets": self.resets, "speed": self.speed,
+                                  "imu_publishers": self.sub_imu.publisher_count()}
+        values.update({f"rejected ({k})": v for k, v in self.rejected.items()})
+        if new:
+            level, text = WARN, "rejected input: " + "; ".join(f"{k} x{v}" for k, v in new.items())
+        else:
+            level, text = OK, "filtering"
+        self.publish_diagnostics([diagnostic_status("wheelrail_monitor: kalman_bank", level, text, values)])
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console script ``kalman_bank``."""
+    return run_node(KalmanBankNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,299 @@
+"""``wheelset_sim``: the simulated wheelset and its IMU, the graph's clock source.
+
+Publishes (default names, all remappable)
+
+* ``/wheelset/imu`` (``sensor_msgs/Imu``, every sample): ``angular_velocity.z`` yaw rate
+  [rad/s], ``linear_acceleration.y`` lateral acceleration [m/s^2], ``header.stamp`` the sample
+  time, covariances of the noise model (REP 145: the orientation is not measured, so
+  ``orientation_covariance[0] = -1``; the axes the model does not measure have covariance 0,
+  "unknown"); QoS best effort, keep last 500.
+* ``/wheelset/joint_states`` (``sensor_msgs/JointState``, every control period): velocities of
+  ``wheel_right`` and ``wheel_left`` [rad/s]; reliable.
+* ``/vehicle/speed`` (``geometry_msgs/TwistStamped``, every control period): ``twist.linear.x``
+  vehicle speed [m/s], same stamp; reliable.
+* ``/wheelset/true_adhesion`` (``std_msgs/Float64``, at ``truth_rate``): peak adhesion of the
+  curve in force (ground truth); reliable.
+* ``/clock`` (``rosgraph_msgs/Clock``, at ``clock_rate`` of simulated time).
+
+Service ``~/start`` (``std_srvs/Trigger``): with ``wait_for_start`` the scenario clock starts
+only when it is called (the entry script calls it once the whole graph is connected), or
+after ``graph_timeout``.
+
+Subscribes ``/traction/torque_cmd`` (``std_msgs/Float64``) [N m].
+
+Pacing and determinism: simulated time advances ``speedup`` times faster than the wall clock
+(``speedup = 0``: as fast as the graph allows). At every control instant the node publishes the
+wheel and vehicle speeds and, while a traction controller is connected, waits for its torque
+reply before simulating past the next sample (at most ``torque_timeout`` seconds of wall time;
+then it goes on with the last torque and warns). So the torque sequence, and everything
+downstream, is the same at any speedup.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from geometry_msgs.msg import TwistStamped
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Imu, JointState
+from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
+
+from wheelrail_monitor.errors import ConfigError
+from wheelrail_monitor.imu import ImuModel
+from wheelrail_monitor.nodes.common import QOS, GraphNode, float_to_stamp, run_node, steady_clock
+from wheelrail_monitor.params import WheelsetParams, load_params
+from wheelrail_monitor.paths import config_path
+from wheelrail_monitor.scenario import Scenario, load_scenario, scenario_from_mapping, single_curve
+from wheelrail_monitor.simulate import Sample, Simulator
+
+__all__ = ["SimConfig", "WheelsetSimNode", "main"]
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Validated parameters of :class:`WheelsetSimNode`."""
+
+    rate: float
+    control_rate: float
+    speedup: float
+    scenario: Scenario
+    params: WheelsetParams
+    frame_id: str
+    clock_rate: float
+    truth_rate: float
+    torque_timeout: float
+    wait_for_subscribers: int
+    wait_for_controller: bool
+    wait_for_start: bool
+    graph_timeout: float
+    track_scale: float
+    steps_per_tick: int
+
+    @property
+    def control_every(self) -> int:
+        """IMU samples per control period."""
+        return _every(self.rate, self.control_rate, "control_rate")
+
+
+def _every(rate: float, sub_rate: float, name: str) -> int:
+    n = rate / sub_rate
+    if abs(n - round(n)) > 1e-9 or round(n) < 1:
+        raise ConfigError(f"parameter '{name}' = {sub_rate:g} Hz must divide the IMU rate {rate:g} Hz")
+    return int(round(n))
+
+
+class WheelsetSimNode(GraphNode):
+    """See module docstring."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("wheelset_sim", **kwargs)
+        self.cfg = self._read_params()
+        cfg = self.cfg
+        self.sim = Simulator(cfg.params, cfg.scenario, imu=ImuModel(rate=cfg.rate), track_scale=cfg.track_scale)
+        self._every_control = cfg.control_every
+        self._every_clock = _every(cfg.rate, cfg.clock_rate, "clock_rate")
+        self._every_truth = _every(cfg.rate, cfg.truth_rate, "truth_rate")
+        self._n_total = int(round(cfg.scenario.duration * cfg.rate))
+
+        self.pub_imu = self.create_publisher(Imu, "/wheelset/imu", QOS["imu"])
+        self.pub_joint = self.create_publisher(JointState, "/wheelset/joint_states", QOS["control"])
+        self.pub_speed = self.create_publisher(TwistStamped, "/vehicle/speed", QOS["control"])
+        self.pub_truth = self.create_publisher(Float64, "/wheelset/true_adhesion", QOS["output"])
+        self.pub_clock = self.create_publisher(Clock, "/clock", 10)
+        self.sub_torque = self.create_subscription(Float64, "/traction/torque_cmd", self._on_torque, QOS["control"])
+        self.srv_start = self.create_service(Trigger, "~/start", self._on_start)
+        self._start_requested = not cfg.wait_for_start
+
+        imu = self.sim.imu
+        self._imu = Imu()
+        self._imu.header.frame_id = cfg.frame_id
+        self._imu.orientation_covariance[0] = -1.0
+        self._imu.angular_velocity_covariance[8] = imu.gyro_sigma ** 2
+        self._imu.linear_acceleration_covariance[4] = imu.accel_sigma ** 2
+        self._joint = JointState()
+        self._joint.name = ["wheel_right", "wheel_left"]
+        self._speed = TwistStamped()
+        self._speed.header.frame_id = "base_link"
+        self._clock = Clock()
+
+        self.torque = 0.0
+        self.torques_received = 0
+        self._awaiting = False
+        self._await_since = 0.0
+        self._timeouts = 0
+        self._started = False
+        self._start_wall = 0.0
+        self._k = 0
+        self.last_sample: Sample | None = None
+        self._publish_clock(0.0)
+        self._graph_since = time.monotonic()
+        self.timer = self.create_timer(0.001, self._tick, clock=steady_clock())
+        self.get_logger().info(
+            f"scenario {cfg.scenario.duration:g} s at {cfg.scenario.speed:g} m/s, IMU {cfg.rate:g} Hz, "
+            f"control {cfg.control_rate:g} Hz, speedup {cfg.speedup:g}")
+
+    # -- parameters -----------------------------------------------------------------------
+    def _read_params(self) -> SimConfig:
+        P = self.params
+        rate = P.float_("rate", 200.0, "IMU sampling rate [Hz]", 10.0, 2000.0)
+        control_rate = P.float_("control_rate", 200.0, "traction control rate [Hz] (divides rate)", 10.0, 2000.0)
+        speedup = P.float_("speedup", 1.0, "simulated seconds per wall second (0: as fast as possible)", 0.0, 1000.0)
+        scenario_file = P.str_("scenario_file", "", "scenario YAML (empty: the default demo scenario)")
+        curve = P.str_("curve", "", "one rail condition for the whole run (instead of a scenario)")
+        duration = P.float_("duration", 0.0, "simulated seconds (0: the scenario's)", 0.0, 86400.0)
+        seed = P.int_("seed", -1, "random seed (-1: the scenario's)", -1, 2**62)
+        wheelset_file = P.str_("wheelset_file", "", "wheelset parameter YAML (empty: config/wheelset.yaml)")
+        frame_id = P.str_("frame_id", "wheelset_imu", "frame_id of the IMU messages")
+        clock_rate = P.float_("clock_rate", 100.0, "/clock rate in simulated time [Hz] (divides rate)", 1.0, 2000.0)
+        truth_rate = P.float_("truth_rate", 20.0, "ground-truth publish rate [Hz] (divides rate)", 1.0, 2000.0)
+        torque_timeout = P.float_("torque_timeout", 0.5, "wall seconds to wait for a torque reply", 0.0, 60.0)
+        wait_subs = P.int_("wait_for_subscribers", 0, "IMU subscribers to wait for before starting", 0, 100)
+        wait_ctl = P.bool_("wait_for_controller", False, "wait for a torque publisher before starting")
+        wait_start = P.bool_("wait_for_start", False, "wait for a call of the ~/start service (std_srvs/Trigger)")
+        graph_timeout = P.float_("graph_timeout", 30.0, "wall seconds to wait for the graph", 0.0, 600.0)
+        track_scale = P.float_("track_scale", 1.0, "track irregularity amplitude multiplier", 0.0, 10.0)
+        steps = P.int_("max_steps_per_tick", 400, "most samples simulated per timer tick", 1, 100000)
+        if curve and scenario_file:
+            raise ConfigError("node 'wheelset_sim': parameters 'curve' and 'scenario_file' exclude each other")
+        params = load_params(wheelset_file or None)
+        if curve:
+            sc = single_curve(curve, duration=duration or 20.0)
+        else:
+            sc = load_scenario(scenario_file or config_path("scenario_default.yaml"))
+        if (duration and duration != sc.duration) or seed >= 0:
+            sc = rescenario(sc, duration=duration or sc.duration, seed=sc.seed if seed < 0 else seed)
+        cfg = SimConfig(rate=rate, control_rate=control_rate, speedup=speedup, scenario=sc, params=params,
+                        frame_id=frame_id, clock_rate=clock_rate, truth_rate=truth_rate,
+                        torque_timeout=torque_timeout, wait_for_subscribers=wait_subs,
+                        wait_for_controller=wait_ctl, wait_for_start=wait_start, graph_timeout=graph_timeout, track_scale=track_scale,
+                        steps_per_tick=steps)
+        cfg.control_every  # noqa: B018 - validates the divisibility
+        return cfg
+
+    # -- callbacks --------------------------------------------------------------------------
+    def _on_torque(self, msg: Float64) -> None:
+        x = msg.data
+        if not math.isfinite(x):
+            self.get_logger().warning(f"ignoring non-finite torque command {x!r}")
+            return
+        self.torque = min(max(x, -self.cfg.params.max_torque), self.cfg.params.max_torque)
+        self.torques_received += 1
+        self._awaiting = False
+
+    def _on_start(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        self._start_requested = True
+        response.success = True
+        response.message = "running" if self._started else "starting"
+        return response
+
+    def start(self) -> None:
+        """Start the scenario clock (what the ``~/start`` service does)."""
+        self._start_requested = True
+
+    def _graph_ready(self) -> bool:
+        cfg = self.cfg
+        ok = self._start_requested and self.pub_imu.get_subscription_count() >= cfg.wait_for_subscribers
+        if cfg.wait_for_controller:
+            ok = ok and self.count_publishers(self.sub_torque.topic_name) > 0
+        if ok:
+            return True
+        if time.monotonic() - self._graph_since > cfg.graph_timeout:
+            self.get_logger().warning("graph not complete after graph_timeout; starting anyway")
+            return True
+        return False
+
+    def _tick(self) -> None:
+        if self.finished:
+            return
+        cfg = self.cfg
+        now = time.monotonic()
+        if not self._started:
+            if not self._graph_ready():
+                return
+            self._started = True
+            self._start_wall = now
+            self._publish_speeds(None)  # first control request at t = 0
+        if cfg.speedup > 0:
+            target = min(self._n_total, int((now - self._start_wall) * cfg.speedup * cfg.rate) + 1)
+        else:
+            target = self._n_total
+        steps = 0
+        while self._k < target and steps < cfg.steps_per_tick:
+            if self._awaiting:
+                if now - self._await_since < cfg.torque_timeout:
+                    break
+                self._timeouts += 1
+                if self._timeouts == 1 or self._timeouts % 100 == 0:
+                    self.get_logger().warning(
+                        f"no torque reply within {cfg.torque_timeout:g} s ({self._timeouts} times); "
+                        "going on with the last torque")
+                self._awaiting = False
+            self._step()
+            steps += 1
+        if self._k >= self._n_total:
+            self._publish_clock(self._n_total / cfg.rate)
+            self.get_logger().info(f"scenario done at t = {self._k / cfg.rate:g} s")
+            self.finished = True
+
+    def _step(self) -> None:
+        s = self.sim.step(self.torque)
+        self.last_sample = s
+        self._k += 1
+        k = self._k
+        stamp = float_to_stamp(s.t)
+        m = self._imu
+        m.header.stamp = stamp
+        m.angular_velocity.z = s.yaw_rate
+        m.linear_acceleration.y = s.lat_acc
+        self.pub_imu.publish(m)
+        if k % self._every_clock == 0:
+            self._publish_clock(s.t)
+        if k % self._every_truth == 0:
+            self.pub_truth.publish(Float64(data=float(s.true_adhesion)))
+        if k % self._every_control == 0 and k < self._n_total:
+            self._publish_speeds(s)
+
+    def _publish_speeds(self, s: Sample | None) -> None:
+        if s is None:
+            t, wR, wL, v = 0.0, self.sim.x[0], self.sim.x[1], self.sim.x[3]
+        else:
+            t, wR, wL, v = s.t, s.omega_R, s.omega_L, s.speed
+        stamp = float_to_stamp(t)
+        self._joint.header.stamp = stamp
+        self._joint.velocity = [wR, wL]
+        self._speed.header.stamp = stamp
+        self._speed.twist.linear.x = v
+        self.pub_joint.publish(self._joint)
+        self.pub_speed.publish(self._speed)
+        if self.count_publishers(self.sub_torque.topic_name) > 0:
+            self._awaiting = True
+            self._await_since = time.monotonic()
+
+    def _publish_clock(self, t: float) -> None:
+        self._clock.clock = float_to_stamp(t)
+        self.pub_clock.publish(self._clock)
+
+
+def rescenario(sc: Scenario, *, duration: float, seed: int) -> Scenario:
+    """The same scenario with another duration (segments beyond it dropped) and seed."""
+    custom = {n: {"peak_adhesion": c.peak_adhesion, "c_s": c.c_s} for n, c in sc.curves.items()
+              if not (n.startswith("C_") and len(n) == 3)}
+    return scenario_from_mapping(
+        {"duration": duration, "speed": sc.speed, "seed": seed,
+         "segments": [{"start": s.start, "curve": s.curve} for s in sc.segments if s.start < duration or s.start == 0],
+         "curves": custom},
+        source="scenario")
+
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console script ``wheelset_sim``."""
+    return run_node(WheelsetSimNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

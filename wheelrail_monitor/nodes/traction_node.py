@@ -1,0 +1,138 @@
+"""``traction_pi``: the peak-seeking PI traction controller, a thin node over ``control``.
+
+Subscribes ``/wheelset/joint_states`` (``sensor_msgs/JointState``: velocities of
+``wheel_right`` and ``wheel_left`` [rad/s]) and ``/vehicle/speed``
+(``geometry_msgs/TwistStamped``, ``twist.linear.x`` [m/s]); both reliable. For every pair with
+the same stamp it runs one controller step and publishes
+
+* ``/traction/torque_cmd`` (``std_msgs/Float64``, reliable): the torque [N m] (CONTRACT);
+* ``/traction/torque`` (``geometry_msgs/WrenchStamped``, reliable): the same torque as
+  ``wrench.torque.y`` (about the axle, ``base_link`` y to the left: positive drives forward),
+  stamped with the sample it answers, so that the estimator can window it by stamp;
+* ``/traction/mode`` (``std_msgs/String``) when the seeker changes phase (seek, hold, backoff).
+
+Samples with non-finite or negative speeds are skipped (the last torque stays), and so are
+samples whose stamp is not after the previous one.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from geometry_msgs.msg import TwistStamped, WrenchStamped
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, String
+
+from wheelrail_monitor.control import PiTuning, TractionController
+from wheelrail_monitor.errors import ConfigError
+from wheelrail_monitor.nodes.common import QOS, GraphNode, run_node, stamp_to_float
+from wheelrail_monitor.params import load_params
+
+__all__ = ["TractionPiNode", "main"]
+
+_TUNING_DOC = {
+    "crossover": ("creep-loop crossover [rad/s]", 1.0, 500.0),
+    "integral_corner": ("Ki / Kp [rad/s]", 0.01, 100.0),
+    "rate_limit": ("maximum rate of rising torque [N m/s]", 1.0, 1e8),
+    "cut_rate": ("maximum rate of falling torque [N m/s]", 1.0, 1e9),
+    "ramp_rate": ("creepage ramp while seeking [1/s]", 1e-4, 10.0),
+    "drop": ("relative fall below the maximum that ends seeking", 1e-4, 0.5),
+    "change": ("relative change in hold that restarts seeking", 1e-3, 1.0),
+    "change_time": ("how long a change must last [s]", 0.0, 10.0),
+    "restart_fraction": ("seeking restarts from this fraction of the creepage", 0.01, 0.99),
+    "slew_rate": ("rate of reference moves [1/s]", 1e-4, 100.0),
+    "settle_time": ("time before the change detector is armed [s]", 0.0, 10.0),
+    "mu_filter_tau": ("low-pass of the observed adhesion [s]", 1e-4, 10.0),
+    "observer_tau": ("wheel-acceleration filter of the observer [s]", 1e-4, 10.0),
+    "max_creep": ("creepage reference limit", 1e-3, 1.0),
+    "track_tolerance": ("creepage tracking tolerance", 1e-5, 0.1),
+    "seek_blank": ("ignore time after a restart [s]", 0.0, 10.0),
+    "drop_time": ("how long the drop must last to end seeking [s]", 0.0, 10.0),
+    "drop_creep": ("creepage past the maximum needed to end seeking", 1e-5, 0.1),
+}
+
+
+class TractionPiNode(GraphNode):
+    """See module docstring."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("traction_pi", **kwargs)
+        P = self.params
+        wheelset_file = P.str_("wheelset_file", "", "wheelset parameter YAML (empty: config/wheelset.yaml)")
+        defaults = PiTuning()
+        values = {k: P.float_(k, getattr(defaults, k), doc, lo, hi) for k, (doc, lo, hi) in _TUNING_DOC.items()}
+        try:
+            tuning = PiTuning(**values)
+        except ValueError as exc:
+            raise ConfigError(f"node 'traction_pi': {exc}") from None
+        self.ctl = TractionController(load_params(wheelset_file or None), tuning=tuning)
+        self.pub_cmd = self.create_publisher(Float64, "/traction/torque_cmd", QOS["control"])
+        self.pub_stamped = self.create_publisher(WrenchStamped, "/traction/torque", QOS["control"])
+        self.pub_mode = self.create_publisher(String, "/traction/mode", QOS["output"])
+        self.create_subscription(JointState, "/wheelset/joint_states", self._on_joint, QOS["control"])
+        self.create_subscription(TwistStamped, "/vehicle/speed", self._on_speed, QOS["control"])
+        self._joint: dict[int, tuple[float, float]] = {}
+        self._speed: dict[int, float] = {}
+        self._t_last = -math.inf
+        self._mode = self.ctl.mode
+        self._wrench = WrenchStamped()
+        self._wrench.header.frame_id = "base_link"
+        self.steps = 0
+        self.skipped = 0
+
+    @staticmethod
+    def _key(stamp: Any) -> int:
+        return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+    def _on_joint(self, msg: JointState) -> None:
+        try:
+            iR = msg.name.index("wheel_right")
+            iL = msg.name.index("wheel_left")
+            wR, wL = float(msg.velocity[iR]), float(msg.velocity[iL])
+        except (ValueError, IndexError):
+            self.skipped += 1
+            self.get_logger().warning("joint_states without wheel_right/wheel_left velocities",
+                                      throttle_duration_sec=5.0)
+            return
+        k = self._key(msg.header.stamp)
+        self._joint[k] = (wR, wL)
+        self._try(k, msg.header.stamp)
+
+    def _on_speed(self, msg: TwistStamped) -> None:
+        k = self._key(msg.header.stamp)
+        self._speed[k] = float(msg.twist.linear.x)
+        self._try(k, msg.header.stamp)
+
+    def _try(self, k: int, stamp: Any) -> None:
+        if k not in self._joint or k not in self._speed:
+            if len(self._joint) > 100 or len(self._speed) > 100:  # unpaired leftovers
+                self._joint = {j: v for j, v in self._joint.items() if j >= k}
+                self._speed = {j: v for j, v in self._speed.items() if j >= k}
+            return
+        wR, wL = self._joint.pop(k)
+        v = self._speed.pop(k)
+        t = stamp_to_float(stamp)
+        if not (math.isfinite(wR) and math.isfinite(wL) and math.isfinite(v)) or v < 0 or t <= self._t_last:
+            self.skipped += 1
+            torque = self.ctl.torque
+        else:
+            self._t_last = t
+            torque = self.ctl.update(t, wR, wL, v)
+            self.steps += 1
+        self.pub_cmd.publish(Float64(data=torque))
+        self._wrench.header.stamp = stamp
+        self._wrench.wrench.torque.y = torque
+        self.pub_stamped.publish(self._wrench)
+        if self.ctl.mode is not self._mode:
+            self._mode = self.ctl.mode
+            self.pub_mode.publish(String(data=self._mode.value))
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console script ``traction_pi``."""
+    return run_node(TractionPiNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
