@@ -25,8 +25,10 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
 	touch $@
 
+# The demo: the whole graph on config/scenario_default.yaml, live, recorded to bags/demo_<time>/
+# with a plot bags/demo_<time>.png of the estimate against the truth.
 run: $(STAMP)
-	$(BIN)/wheelrail-monitor run
+	$(BIN)/wheelrail-monitor run --record bags/demo_$$(date +%Y%m%d_%H%M%S)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest

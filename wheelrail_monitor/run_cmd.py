@@ -1,41 +1,664 @@
-"""``wheelrail-monitor run``: the demo and the node graph entry point.
+"""``wheelrail-monitor run``: the entry script that starts the node graph (CONTRACT section 2).
 
-With ``--physics-only`` it runs the ROS-free core in lockstep (simulator and traction
-controller) and prints one line per simulated second.
+What it does, the way ``ros2 launch`` would:
+
+1. **Plan and validate** before anything starts: the params files (merged in order over
+   ``config/params.yaml``; unknown node or parameter names rejected with "did you mean"),
+   the scenario (``--scenario`` / ``--curve`` / ``--duration``), the bag of ``--replay``, the
+   output of ``--record``; then every node is constructed once in-process, on a private
+   context, with exactly the parameters it will get, so that a bad value is reported (exit 2,
+   one line) and nothing is started.
+2. **Start** each node as its own OS process (``python -m wheelrail_monitor.nodes.<node>``
+   with ``--ros-args --params-file ...``) under :class:`~wheelrail_monitor.launch.Graph`:
+   own process group, DDS confined to this host, a ``ROS_DOMAIN_ID``, prefixed output,
+   death reports and restarts (``on-failure``: the monitor keeps running). With
+   ``--single-process`` all nodes run in this process on one executor instead.
+3. **Wait** until the graph is connected, then start the scenario clock (the simulator's
+   ``~/start`` service).
+4. **Watch**: one line per simulated second (time, rail condition, true and estimated
+   adhesion, torque, diagnostics level), until the simulator has finished the scenario (or the
+   player the bag), or Ctrl-C.
+5. **Stop** everything (SIGINT, then SIGTERM, then SIGKILL per process group: no orphan), and
+   print a summary per rail-condition segment (settling time, steady error). With
+   ``--record DIR`` a recorder process records every topic, and a plot of the estimate is
+   written next to the bag (``DIR.png``).
+
+``--physics-only`` runs the ROS-free simulator and controller and prints a table.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import sys
-from typing import TextIO
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import yaml
 
 from wheelrail_monitor.control import TractionController
-from wheelrail_monitor.paths import config_path
+from wheelrail_monitor.errors import ConfigError, GraphError, ScenarioError
 from wheelrail_monitor.params import WheelsetParams, load_params
-from wheelrail_monitor.scenario import Scenario, load_scenario, scenario_from_mapping, single_curve
+from wheelrail_monitor.paths import config_path
+from wheelrail_monitor.scenario import Scenario, load_scenario, rescenario, single_curve
 from wheelrail_monitor.simulate import Simulator
+from wheelrail_monitor.yamlio import did_you_mean, load_yaml
 
-__all__ = ["cmd_run", "scenario_from_args", "physics_table"]
+__all__ = ["cmd_run", "RunPlan", "plan_run", "physics_table", "NODE_MODULES"]
+
+#: node name -> module (its ``main`` is the console script of the same name).
+NODE_MODULES: dict[str, str] = {
+    "wheelset_sim": "wheelrail_monitor.nodes.sim_node",
+    "kalman_bank": "wheelrail_monitor.nodes.kalman_node",
+    "residual_rms": "wheelrail_monitor.nodes.rms_node",
+    "fis_estimator": "wheelrail_monitor.nodes.fis_node",
+    "traction_pi": "wheelrail_monitor.nodes.traction_node",
+}
+ESTIMATION_NODES = ("kalman_bank", "residual_rms", "fis_estimator")
+REPLAY_TOPICS = ("/wheelset/imu", "/vehicle/speed", "/traction/torque", "/traction/torque_cmd",
+                 "/wheelset/true_adhesion", "/wheelset/joint_states")
+WILDCARD = "/**"
+
+
+# ----------------------------------------------------------------------------------- plan
+@dataclass
+class RunPlan:
+    """Everything ``run`` will start, validated."""
+
+    params_files: list[Path]
+    overrides: dict[str, dict[str, Any]]
+    nodes: list[str]
+    scenario: Scenario | None
+    rate: float
+    duration: float
+    speedup: float
+    domain_id: int
+    record_dir: Path | None = None
+    force: bool = False
+    replay_bag: Path | None = None
+    single_process: bool = False
+    quiet: bool = False
+    tmpdir: Path | None = None
+    merged: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    @property
+    def override_file(self) -> Path:
+        assert self.tmpdir is not None
+        return self.tmpdir / "run_overrides.yaml"
+
+    def all_params_files(self) -> list[str]:
+        return [str(p) for p in self.params_files] + [str(self.override_file)]
+
+
+def _known_parameters() -> dict[str, set[str]]:
+    data = load_yaml(config_path("params.yaml"))
+    out: dict[str, set[str]] = {}
+    for node, sec in data.items():
+        out[node] = set((sec or {}).get("ros__parameters", {}) or {})
+    out[WILDCARD] |= {"use_sim_time"}
+    for node in NODE_MODULES:
+        out.setdefault(node, set())
+        out[node] |= out[WILDCARD] | {"use_sim_time"}
+    return out
+
+
+def _read_params_file(path: Path, known: dict[str, set[str]]) -> dict[str, dict[str, Any]]:
+    """Parse and check one ROS 2 params file; returns node -> parameters."""
+    data = load_yaml(path)
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: a params file maps node names to {{ros__parameters: ...}}")
+    out: dict[str, dict[str, Any]] = {}
+    for node, sec in data.items():
+        name = str(node).lstrip("/") if node != WILDCARD else WILDCARD
+        if name not in known:
+            raise ConfigError(f"{path}: unknown node '{node}'{did_you_mean(str(node), known)}")
+        if not isinstance(sec, dict) or set(sec) != {"ros__parameters"} or not isinstance(sec["ros__parameters"], dict):
+            raise ConfigError(f"{path}: '{node}' must hold exactly one key 'ros__parameters' with a mapping")
+        for key in sec["ros__parameters"]:
+            allowed = known[name] if name != WILDCARD else set().union(*known.values())
+            if key not in allowed:
+                raise ConfigError(f"{path}: unknown parameter '{node}.{key}'{did_you_mean(str(key), allowed)}")
+        out[name] = dict(sec["ros__parameters"])
+    return out
+
+
+def _merged(files: list[Path], known: dict[str, set[str]]) -> dict[str, dict[str, Any]]:
+    merged: dict[str, dict[str, Any]] = {n: {} for n in NODE_MODULES}
+    for f in files:
+        for node, params in _read_params_file(f, known).items():
+            targets = NODE_MODULES if node == WILDCARD else [node]
+            for t in targets:
+                merged[t].update({k: v for k, v in params.items() if node != WILDCARD or k in known[t]})
+    return merged
+
+
+def _domain_id() -> int:
+    raw = os.environ.get("ROS_DOMAIN_ID", "").strip()
+    if not raw:
+        return 0
+    try:
+        d = int(raw)
+    except ValueError:
+        raise ConfigError(f"ROS_DOMAIN_ID={raw!r} is not an integer") from None
+    if not 0 <= d <= 232:
+        raise ConfigError(f"ROS_DOMAIN_ID={d} is out of range 0..232")
+    return d
 
 
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
     """The scenario of ``--scenario`` / ``--curve`` / ``--duration`` (default: the demo scenario)."""
-    if args.scenario and args.curve:
-        from wheelrail_monitor.errors import ConfigError
-
+    if getattr(args, "scenario", None) and getattr(args, "curve", None):
         raise ConfigError("--scenario and --curve exclude each other")
-    if args.curve:
+    if getattr(args, "curve", None):
         return single_curve(args.curve, duration=args.duration or 20.0)
     sc = load_scenario(args.scenario or config_path("scenario_default.yaml"))
-    if args.duration:
-        sc = scenario_from_mapping({"speed": sc.speed, "seed": sc.seed,
-                                    "segments": [{"start": s.start, "curve": s.curve}
-                                                 for s in sc.segments if s.start < args.duration],
-                                    "curves": {n: {"peak_adhesion": c.peak_adhesion, "c_s": c.c_s}
-                                               for n, c in sc.curves.items() if not n.startswith("C_")}},
-                                   duration=args.duration)
+    if getattr(args, "duration", None):
+        sc = rescenario(sc, duration=args.duration, seed=sc.seed)
     return sc
+
+
+def plan_run(args: argparse.Namespace) -> RunPlan:
+    """Validate the command line into a :class:`RunPlan` (raises ConfigError/ScenarioError)."""
+    known = _known_parameters()
+    files = [config_path("params.yaml")]
+    for f in args.params:
+        p = Path(f)
+        if not p.is_file():
+            raise ConfigError(f"{p}: params file not found")
+        files.append(p.resolve())
+    merged = _merged(files, known)
+    if args.replay and (args.scenario or args.curve):
+        raise ConfigError("--replay plays a recorded bag: it excludes --scenario and --curve")
+    if args.record:
+        rec = Path(args.record)
+        if rec.exists() and not args.force:
+            raise ConfigError(f"{rec}: already exists; use --force to overwrite it")
+    rate = float(merged["wheelset_sim"].get("rate", 200.0))
+    overrides: dict[str, dict[str, Any]] = {n: {} for n in NODE_MODULES}
+    scenario: Scenario | None = None
+    replay_bag = None
+    if args.replay:
+        from wheelrail_monitor.bag import BagReader
+
+        replay_bag = Path(args.replay)
+        reader = BagReader(replay_bag)
+        if "/wheelset/imu" not in reader.topics:
+            raise ConfigError(f"{replay_bag}: has no /wheelset/imu topic to replay")
+        rate = _bag_imu_rate(reader, replay_bag)
+        duration = reader.duration / 1e9
+        nodes = list(ESTIMATION_NODES)
+        for n in nodes:
+            overrides[n]["rate"] = rate
+    else:
+        scenario = scenario_from_args(args)
+        duration = scenario.duration
+        nodes = list(NODE_MODULES)
+        sim = overrides["wheelset_sim"]
+        if args.scenario:
+            sim["scenario_file"] = str(Path(args.scenario).resolve())
+        if args.curve:
+            sim["curve"] = args.curve
+        if args.duration:
+            sim["duration"] = float(args.duration)
+        sim["wait_for_start"] = True
+        sim["wait_for_subscribers"] = 2 if args.record else 1
+        sim["wait_for_controller"] = True
+    speedup = float(args.speedup if args.speedup is not None else merged["wheelset_sim"].get("speedup", 1.0))
+    if args.speedup is not None:
+        overrides["wheelset_sim"]["speedup"] = speedup
+    return RunPlan(params_files=files, overrides=overrides, nodes=nodes, scenario=scenario, rate=rate,
+                   duration=duration, speedup=speedup, domain_id=_domain_id(),
+                   record_dir=Path(args.record) if args.record else None, force=bool(args.force),
+                   replay_bag=replay_bag, single_process=bool(args.single_process), quiet=bool(args.quiet),
+                   merged=merged)
+
+
+def _bag_imu_rate(reader: Any, path: Path) -> float:
+    """IMU rate of a bag from the median stamp difference of its first samples."""
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import Imu
+
+    stamps = []
+    for raw in reader.messages(["/wheelset/imu"]):
+        m = deserialize_message(raw.data, Imu)
+        stamps.append(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec)
+        if len(stamps) >= 200:
+            break
+    if len(stamps) < 3:
+        raise ConfigError(f"{path}: too few /wheelset/imu messages to replay")
+    import numpy as np
+
+    dt = float(np.median(np.diff(stamps)))
+    if not dt > 0:
+        raise ConfigError(f"{path}: /wheelset/imu stamps do not increase")
+    rate = round(1.0 / dt)
+    if not 10 <= rate <= 2000 or rate % 20:
+        raise ConfigError(f"{path}: IMU rate {1 / dt:.1f} Hz is not a multiple of 20 Hz in 10..2000 Hz")
+    return float(rate)
+
+
+def write_overrides(plan: RunPlan) -> None:
+    """Write the per-node overrides of this run as the last params file."""
+    data = {n: {"ros__parameters": dict(v)} for n, v in plan.overrides.items() if v}
+    plan.override_file.write_text(yaml.safe_dump(data, sort_keys=True), encoding="utf-8")
+
+
+def validate_nodes(plan: RunPlan) -> None:
+    """Construct every node once, in-process on a private context, with its final parameters.
+
+    A bad parameter value, scenario, FIS or wheelset file raises here (ConfigError naming it)
+    before any process is started. Nothing is spun, so nothing is published.
+    """
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.signals import SignalHandlerOptions
+
+    from wheelrail_monitor.rosutil import confine_dds_env
+
+    confine_dds_env()
+    ctx = Context()
+    args = ["run", "--ros-args"] + [x for f in plan.all_params_files() for x in ("--params-file", f)]
+    rclpy.init(args=args, context=ctx, domain_id=plan.domain_id, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        for name in plan.nodes:
+            cls = _node_class(name)
+            node = cls(context=ctx)
+            node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+_NODE_CLASSES = {"wheelset_sim": "WheelsetSimNode", "kalman_bank": "KalmanBankNode", "residual_rms": "ResidualRmsNode",
+                 "fis_estimator": "FisEstimatorNode", "traction_pi": "TractionPiNode"}
+
+
+def _node_class(name: str) -> Any:
+    import importlib
+
+    return getattr(importlib.import_module(NODE_MODULES[name]), _NODE_CLASSES[name])
+
+
+# ----------------------------------------------------------------------------- live view
+class LiveView:
+    """The watching side: collects estimate, truth, torque, diagnostics; prints once per second.
+
+    Runs as an rclpy node (``wheelrail_monitor_view``) in the entry script's process.
+    """
+
+    def __init__(self, node: Any, plan: RunPlan, out: TextIO) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rosgraph_msgs.msg import Clock
+        from std_msgs.msg import Bool, Float64
+
+        from wheelrail_monitor.nodes.common import LEVEL_NAMES, QOS
+
+        self.node = node
+        self.plan = plan
+        self.out = out
+        self._names = LEVEL_NAMES
+        self.t = 0.0
+        self.estimate: float | None = None
+        self.truth: float | None = None
+        self.torque: float | None = None
+        self.level = "-"
+        self.valid = False
+        self.series: list[tuple[float, float]] = []
+        self.truth_series: list[tuple[float, float]] = []
+        self._next_print = 1.0
+        self.messages = 0
+        node.create_subscription(Clock, "/clock", self._on_clock, 10)
+        node.create_subscription(Float64, "/adhesion/estimate", self._on_estimate, QOS["output"])
+        node.create_subscription(Bool, "/adhesion/valid", self._on_valid, QOS["output"])
+        node.create_subscription(Float64, "/wheelset/true_adhesion", self._on_truth, QOS["output"])
+        node.create_subscription(Float64, "/traction/torque_cmd", self._on_torque, QOS["control"])
+        node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, QOS["diagnostics"])
+        if not plan.quiet:
+            out.write(f"{'t [s]':>7} {'condition':>10} {'true':>6} {'estimate':>8} {'torque [kN m]':>13} "
+                      f"{'diagnostics':>11}\n")
+            out.flush()
+
+    def _on_clock(self, msg: Any) -> None:
+        self.t = msg.clock.sec + 1e-9 * msg.clock.nanosec
+        while self.t + 1e-9 >= self._next_print:
+            self._line(self._next_print)
+            self._next_print += 1.0
+
+    def _on_estimate(self, msg: Any) -> None:
+        self.estimate = msg.data
+        self.messages += 1
+        self.series.append((self.t, msg.data))
+
+    def _on_valid(self, msg: Any) -> None:
+        self.valid = bool(msg.data)
+
+    def _on_truth(self, msg: Any) -> None:
+        self.truth = msg.data
+        self.truth_series.append((self.t, msg.data))
+
+    def _on_torque(self, msg: Any) -> None:
+        self.torque = msg.data
+
+    def _on_diag(self, msg: Any) -> None:
+        for st in msg.status:
+            if st.name == "wheelrail_monitor: adhesion":
+                self.level = self._names.get(int.from_bytes(st.level, "little"), "?")
+
+    def condition(self, t: float) -> str:
+        if self.plan.scenario is None:
+            return "(bag)"
+        return self.plan.scenario.curve_at(t).name
+
+    def truth_at(self, t: float) -> float | None:
+        if self.plan.scenario is not None:
+            return self.plan.scenario.curve_at(t).peak_adhesion
+        return self.truth
+
+    def _line(self, t: float) -> None:
+        if self.plan.quiet:
+            return
+        tr = self.truth_at(t)
+        est = f"{self.estimate:8.3f}" if self.estimate is not None and self.valid else f"{'-':>8}"
+        tq = f"{self.torque / 1e3:13.2f}" if self.torque is not None else f"{'-':>13}"
+        tr_s = f"{tr:6.3f}" if tr is not None else f"{'-':>6}"
+        self.out.write(f"{t:7.1f} {self.condition(t):>10} {tr_s} {est} {tq} {self.level:>11}\n")
+        self.out.flush()
+
+    def summary(self) -> list[dict[str, Any]]:
+        """Per segment: condition, truth, settling time, steady error (from the live estimates)."""
+        import numpy as np
+
+        from wheelrail_monitor.pipeline import settling_time
+
+        if not self.series:
+            return []
+        t = np.array([x[0] for x in self.series])
+        est = np.array([x[1] for x in self.series])
+        if self.plan.scenario is not None:
+            bounds = self.plan.scenario.segment_bounds()
+            truth = np.array([self.plan.scenario.curve_at(x).peak_adhesion for x in t])
+        else:
+            bounds, truth = _segments_from_truth(self.truth_series, t)
+            if truth is None:
+                return []
+        rows = []
+        for a, b, name in bounds:
+            ts = settling_time(t, est, truth, start=a, end=b)
+            sel = (t >= a + (ts if math.isfinite(ts) else 0.0)) & (t < b)
+            err = float(np.mean(np.abs(est[sel] - truth[sel]))) if math.isfinite(ts) and sel.any() else math.nan
+            tr = truth[(t >= a) & (t < b)]
+            rows.append({"start": a, "end": b, "condition": name, "truth": float(tr[0]) if len(tr) else math.nan,
+                         "settling_time": ts, "steady_error": err})
+        return rows
+
+
+def _segments_from_truth(truth_series: list[tuple[float, float]], t: Any) -> tuple[list[tuple[float, float, str]], Any]:
+    import numpy as np
+
+    if not truth_series:
+        return [], None
+    tt = np.array([x[0] for x in truth_series])
+    vv = np.array([x[1] for x in truth_series])
+    truth = np.interp(t, tt, vv, left=vv[0], right=vv[-1])
+    idx = np.searchsorted(tt, t, side="right") - 1
+    truth = vv[np.clip(idx, 0, len(vv) - 1)]
+    bounds = []
+    start = float(tt[0])
+    for i in range(1, len(vv)):
+        if vv[i] != vv[i - 1]:
+            bounds.append((start, float(tt[i]), f"mu={vv[i - 1]:.3f}"))
+            start = float(tt[i])
+    bounds.append((start, float(max(tt[-1], t[-1]) + 1e-9), f"mu={vv[-1]:.3f}"))
+    return bounds, truth
+
+
+def print_summary(rows: list[dict[str, Any]], out: TextIO) -> None:
+    """The per-segment summary table."""
+    if not rows:
+        out.write("no estimates received\n")
+        return
+    out.write("\nsummary per rail condition (settling: estimate stays within 0.02 of the truth)\n")
+    out.write(f"{'segment [s]':>13} {'condition':>10} {'true':>6} {'settling [s]':>12} {'steady error':>12}\n")
+    for r in rows:
+        ts = f"{r['settling_time']:12.2f}" if math.isfinite(r["settling_time"]) else f"{'not settled':>12}"
+        err = f"{r['steady_error']:12.4f}" if math.isfinite(r["steady_error"]) else f"{'-':>12}"
+        out.write(f"{r['start']:6.1f}-{r['end']:<6.1f} {r['condition']:>10} {r['truth']:6.3f} {ts} {err}\n")
+    out.flush()
+
+
+def write_plot(view: LiveView, path: Path) -> None:
+    """PNG of the live estimate against the truth, rail-condition segments shaded."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, ax = plt.subplots(figsize=(9, 3.6), dpi=100)
+    if view.series:
+        t = np.array([x[0] for x in view.series])
+        ax.plot(t, 100 * np.array([x[1] for x in view.series]), label="estimate", lw=1.4)
+    if view.plan.scenario is not None:
+        for i, (a, b, name) in enumerate(view.plan.scenario.segment_bounds()):
+            mu = view.plan.scenario.curves[name].peak_adhesion
+            ax.axvspan(a, b, color="0.92" if i % 2 else "0.85", lw=0)
+            ax.plot([a, b], [100 * mu, 100 * mu], "k--", lw=1, label="truth" if i == 0 else None)
+            ax.text(a + 0.1, 47, name, fontsize=8)
+    elif view.truth_series:
+        ax.step([x[0] for x in view.truth_series], [100 * x[1] for x in view.truth_series], "k--", where="post",
+                lw=1, label="truth")
+    ax.set_xlabel("simulated time [s]")
+    ax.set_ylabel("adhesion level [%]")
+    ax.set_ylim(0, 50)
+    ax.legend(loc="upper right", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+# --------------------------------------------------------------------------- the run
+@contextmanager
+def _view_node(plan: RunPlan) -> Iterator[tuple[Any, Any]]:
+    """An rclpy context and node for the live view in this process (no signal handlers)."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.signals import SignalHandlerOptions
+
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=plan.domain_id, signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node("wheelrail_monitor_view", context=ctx, start_parameter_services=False)
+    try:
+        yield ctx, node
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+def _specs(plan: RunPlan) -> list[Any]:
+    from wheelrail_monitor.launch import NEVER, NodeSpec
+
+    specs = [NodeSpec.from_module(n, NODE_MODULES[n], params_files=plan.all_params_files(),
+                                  required=(n == "wheelset_sim")) for n in plan.nodes]
+    if plan.record_dir is not None:
+        cmd = [sys.executable, "-m", "wheelrail_monitor", "record", "-o", str(plan.record_dir), "--all",
+               "--exclude", "^/(rosout|parameter_events)$"]
+        if plan.force:
+            cmd.append("--force")
+        specs.append(NodeSpec("recorder", cmd, restart=NEVER, required=False))
+    if plan.replay_bag is not None:
+        cmd = [sys.executable, "-m", "wheelrail_monitor", "play", str(plan.replay_bag), "--clock",
+               "--wait-for-subscribers", "10", "--topics", *REPLAY_TOPICS]
+        if plan.speedup:
+            cmd += ["--rate", str(plan.speedup)]
+        specs.append(NodeSpec("player", cmd, restart=NEVER, required=True))
+    return specs
+
+
+def _connection_checks(plan: RunPlan) -> dict[str, tuple[int, int]]:
+    rec = 1 if plan.record_dir is not None else 0
+    checks = {
+        "/estimator/residuals": (1, 1 + rec),
+        "/estimator/residual_rms": (1, 1 + rec),
+        "/adhesion/estimate": (1, 1 + rec),
+    }
+    if plan.replay_bag is None:
+        checks.update({"/wheelset/imu": (1, 1 + rec), "/wheelset/joint_states": (1, 1 + rec),
+                       "/vehicle/speed": (1, 2 + rec), "/traction/torque_cmd": (1, 2 + rec),
+                       "/traction/torque": (1, 1 + rec)})
+    else:
+        checks.update({"/wheelset/imu": (0, 1), "/traction/torque": (0, 1)})
+    return checks
+
+
+def _start_sim(node: Any, executor: Any, timeout: float = 10.0) -> None:
+    """Call the simulator's ``~/start`` service (the scenario clock starts)."""
+    from std_srvs.srv import Trigger
+
+    cli = node.create_client(Trigger, "/wheelset_sim/start")
+    if not cli.wait_for_service(timeout_sec=timeout):
+        raise GraphError("the simulator's /wheelset_sim/start service did not appear")
+    fut = cli.call_async(Trigger.Request())
+    executor.spin_until_future_complete(fut, timeout_sec=timeout)
+    if not fut.done():
+        raise GraphError("the simulator did not answer /wheelset_sim/start")
+    node.destroy_client(cli)
+
+
+def run_graph(plan: RunPlan, out: TextIO = sys.stdout) -> int:
+    """Run the graph as separate processes (see module docstring)."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from wheelrail_monitor.launch import Graph
+
+    end_name = "player" if plan.replay_bag is not None else "wheelset_sim"
+    code = 0
+    with _view_node(plan) as (ctx, node):
+        view = LiveView(node, plan, out)
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(node)
+        graph = Graph(_specs(plan), domain_id=plan.domain_id)
+        try:
+            graph.start()
+            graph.wait_until_connected(_connection_checks(plan), timeout=60.0)
+            if plan.replay_bag is None:
+                _start_sim(node, ex)
+            while True:
+                ex.spin_once(timeout_sec=0.05)
+                st = graph.status()[end_name]
+                if st.state in ("done", "failed", "stopped"):
+                    break
+                failure = graph.failure()
+                if failure is not None:
+                    raise GraphError(failure.describe())
+            if graph.status()[end_name].state != "done":
+                raise GraphError(f"{end_name} ended with status {graph.status()[end_name].returncode}")
+            deadline = time.monotonic() + 1.0
+            while time.monotonic() < deadline:  # the last estimates of the scenario
+                ex.spin_once(timeout_sec=0.05)
+        finally:
+            graph.stop()
+            ex.remove_node(node)
+            ex.shutdown(timeout_sec=1.0)
+        rows = view.summary()
+        print_summary(rows, out)
+        if plan.record_dir is not None:
+            png = plan.record_dir.with_name(plan.record_dir.name + ".png")
+            write_plot(view, png)
+            out.write(f"bag: {plan.record_dir}/   plot: {png}\n")
+        for e in graph.exits():
+            if e.failed:
+                out.write(f"note: {e.describe().splitlines()[0]}\n")
+        if view.messages == 0:
+            raise GraphError("the graph ran but no adhesion estimate was received")
+    return code
+
+
+def run_single_process(plan: RunPlan, out: TextIO = sys.stdout) -> int:
+    """All nodes in this process on one executor (deterministic: same seed, same estimates)."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.signals import SignalHandlerOptions
+
+    from wheelrail_monitor.nodes.common import spin_nodes
+    from wheelrail_monitor.rosutil import confine_dds_env
+
+    confine_dds_env()
+    ctx = Context()
+    args = ["run", "--ros-args"] + [x for f in plan.all_params_files() for x in ("--params-file", f)]
+    rclpy.init(args=args, context=ctx, domain_id=plan.domain_id, signal_handler_options=SignalHandlerOptions.NO)
+    nodes: list[Any] = []
+    view_node = None
+    recorder = None
+    try:
+        nodes = [_node_class(n)(context=ctx) for n in plan.nodes]
+        view_node = rclpy.create_node("wheelrail_monitor_view", context=ctx, start_parameter_services=False)
+        view = LiveView(view_node, plan, out)
+        if plan.record_dir is not None:
+            from wheelrail_monitor.bag import BagWriter, Recorder
+
+            writer = BagWriter(plan.record_dir, force=plan.force)
+            recorder = Recorder(view_node, writer, all_topics=True, exclude="^/(rosout|parameter_events)$")
+        sim = nodes[0] if plan.replay_bag is None else None
+        if sim is not None:
+            # give discovery a moment inside the process, then start the scenario clock
+            t0 = time.monotonic()
+            from rclpy.executors import SingleThreadedExecutor
+
+            ex = SingleThreadedExecutor(context=ctx)
+            for n in [*nodes, view_node]:
+                ex.add_node(n)
+            while time.monotonic() - t0 < 10.0:
+                ex.spin_once(timeout_sec=0.05)
+                if (sim.pub_imu.get_subscription_count() >= 1 + (recorder is not None)
+                        and sim.count_publishers("/traction/torque_cmd") > 0
+                        and view_node.count_publishers("/adhesion/estimate") > 0
+                        and nodes[1].pub.get_subscription_count() >= 1
+                        and nodes[2].pub.get_subscription_count() >= 1):
+                    break
+            for n in [*nodes, view_node]:
+                ex.remove_node(n)
+            ex.shutdown(timeout_sec=1.0)
+            sim.start()
+        finished_at: list[float] = []
+
+        def done() -> bool:
+            if sim is not None and sim.finished:
+                if not finished_at:
+                    finished_at.append(time.monotonic())
+                return time.monotonic() - finished_at[0] > 1.0
+            return False
+
+        spin_nodes([*nodes, view_node], stop_when=done)
+        if recorder is not None:
+            recorder.close()
+            recorder = None
+    except KeyboardInterrupt:
+        raise
+    finally:
+        if recorder is not None:
+            recorder.close()
+        for n in nodes:
+            n.destroy_node()
+        rows = view.summary() if view_node is not None else []
+        if view_node is not None:
+            view_node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    print_summary(rows, out)
+    if plan.record_dir is not None:
+        png = plan.record_dir.with_name(plan.record_dir.name + ".png")
+        write_plot(view, png)
+        out.write(f"bag: {plan.record_dir}/   plot: {png}\n")
+    return 0
 
 
 def physics_table(params: WheelsetParams, scenario: Scenario, out: TextIO = sys.stdout) -> None:
@@ -55,7 +678,22 @@ def physics_table(params: WheelsetParams, scenario: Scenario, out: TextIO = sys.
 
 def cmd_run(args: argparse.Namespace) -> int:
     """Entry of ``wheelrail-monitor run``."""
-    params = load_params()
-    scenario = scenario_from_args(args)
-    physics_table(params, scenario)
-    return 0
+    if args.physics_only:
+        physics_table(load_params(), scenario_from_args(args))
+        return 0
+    plan = plan_run(args)
+    with tempfile.TemporaryDirectory(prefix="wheelrail_run_") as tmp:
+        plan.tmpdir = Path(tmp)
+        write_overrides(plan)
+        validate_nodes(plan)
+        if plan.record_dir is not None:
+            plan.record_dir.parent.mkdir(parents=True, exist_ok=True)
+        if not plan.quiet:
+            what = f"bag {plan.replay_bag}" if plan.replay_bag else (
+                f"{plan.duration:g} s scenario at speedup {plan.speedup:g}")
+            sys.stdout.write(f"wheelrail-monitor: {len(plan.nodes)} nodes "
+                             f"({'one process' if plan.single_process else 'separate processes'}), "
+                             f"{what}, ROS_DOMAIN_ID={plan.domain_id}\n")
+        if plan.single_process:
+            return run_single_process(plan)
+        return run_graph(plan)

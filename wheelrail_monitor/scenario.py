@@ -17,7 +17,7 @@ from wheelrail_monitor.creep import CreepCurve, builtin_curves, curves_from_mapp
 from wheelrail_monitor.errors import ConfigError, ScenarioError
 from wheelrail_monitor.yamlio import check_keys, did_you_mean, get_float, get_int, load_yaml, require_mapping
 
-__all__ = ["Segment", "Scenario", "scenario_from_mapping", "load_scenario", "single_curve"]
+__all__ = ["Segment", "Scenario", "scenario_from_mapping", "load_scenario", "single_curve", "rescenario"]
 
 _KEYS = ("duration", "speed", "seed", "segments", "curves")
 SPEED_RANGE = (1.0, 120.0)
@@ -145,3 +145,14 @@ def load_scenario(path: str | Path, **defaults: Any) -> Scenario:
 def single_curve(curve: str, *, duration: float = 20.0, speed: float = 30.0, seed: int = 7) -> Scenario:
     """``--curve NAME``: one segment of that curve for the whole run."""
     return scenario_from_mapping({}, source="--curve", duration=duration, speed=speed, seed=seed, curve=curve)
+
+
+def rescenario(sc: Scenario, *, duration: float, seed: int) -> Scenario:
+    """The same scenario with another duration (segments starting after it dropped) and seed."""
+    from wheelrail_monitor.creep import BUILTIN_PEAKS
+
+    custom = {n: {"peak_adhesion": c.peak_adhesion, "c_s": c.c_s} for n, c in sc.curves.items()
+              if n not in BUILTIN_PEAKS}
+    segs = [{"start": s.start, "curve": s.curve} for s in sc.segments if s.start < duration or s.start == 0.0]
+    return scenario_from_mapping({"duration": duration, "speed": sc.speed, "seed": seed, "segments": segs,
+                                  "curves": custom}, source="scenario")

@@ -275,7 +275,7 @@ class NodeRun:
     exit_code: int
 
 
-def spin_nodes(nodes: Sequence[GraphNode], *, stop_when: Callable[[], bool] | None = None) -> int:
+def spin_nodes(nodes: Sequence[Node], *, stop_when: Callable[[], bool] | None = None) -> int:
     """Spin nodes on one single-threaded executor until shutdown or ``stop_when()``."""
     ex = SingleThreadedExecutor(context=nodes[0].context)
     for n in nodes:
@@ -289,7 +289,7 @@ def spin_nodes(nodes: Sequence[GraphNode], *, stop_when: Callable[[], bool] | No
         for n in nodes:
             ex.remove_node(n)
         ex.shutdown(timeout_sec=1.0)
-    return max((n.exit_code for n in nodes), default=0)
+    return max((getattr(n, "exit_code", 0) for n in nodes), default=0)
 
 
 def run_node(factory: Callable[[], GraphNode], args: Sequence[str] | None = None) -> int:

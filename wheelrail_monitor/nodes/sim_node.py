@@ -47,7 +47,7 @@ from wheelrail_monitor.imu import ImuModel
 from wheelrail_monitor.nodes.common import QOS, GraphNode, float_to_stamp, run_node, steady_clock
 from wheelrail_monitor.params import WheelsetParams, load_params
 from wheelrail_monitor.paths import config_path
-from wheelrail_monitor.scenario import Scenario, load_scenario, scenario_from_mapping, single_curve
+from wheelrail_monitor.scenario import Scenario, load_scenario, rescenario, single_curve
 from wheelrail_monitor.simulate import Sample, Simulator
 
 __all__ = ["SimConfig", "WheelsetSimNode", "main"]
@@ -126,10 +126,10 @@ class WheelsetSimNode(GraphNode):
         self._await_since = 0.0
         self._timeouts = 0
         self._started = False
+        self._clock_sent = False
         self._start_wall = 0.0
         self._k = 0
         self.last_sample: Sample | None = None
-        self._publish_clock(0.0)
         self._graph_since = time.monotonic()
         self.timer = self.create_timer(0.001, self._tick, clock=steady_clock())
         self.get_logger().info(
@@ -212,6 +212,9 @@ class WheelsetSimNode(GraphNode):
         cfg = self.cfg
         now = time.monotonic()
         if not self._started:
+            if not self._clock_sent:
+                self._publish_clock(0.0)  # the graph's time starts at 0 (first tick, not at construction)
+                self._clock_sent = True
             if not self._graph_ready():
                 return
             self._started = True
@@ -276,18 +279,6 @@ class WheelsetSimNode(GraphNode):
     def _publish_clock(self, t: float) -> None:
         self._clock.clock = float_to_stamp(t)
         self.pub_clock.publish(self._clock)
-
-
-def rescenario(sc: Scenario, *, duration: float, seed: int) -> Scenario:
-    """The same scenario with another duration (segments beyond it dropped) and seed."""
-    custom = {n: {"peak_adhesion": c.peak_adhesion, "c_s": c.c_s} for n, c in sc.curves.items()
-              if not (n.startswith("C_") and len(n) == 3)}
-    return scenario_from_mapping(
-        {"duration": duration, "speed": sc.speed, "seed": seed,
-         "segments": [{"start": s.start, "curve": s.curve} for s in sc.segments if s.start < duration or s.start == 0],
-         "curves": custom},
-        source="scenario")
-
 
 
 def main(args: list[str] | None = None) -> int:
