@@ -968,7 +968,7 @@ def write_sample_bag(directory: str | os.PathLike[str], rows: Iterable[Sequence[
                      topics: Iterable[str] = (TOPIC_IMU, TOPIC_SPEED, TOPIC_TORQUE, TOPIC_TORQUE_CMD,
                                               TOPIC_TRUTH),
                      frame_id: str = "wheelset", extra_topics: bool = False, force: bool = False,
-                     chunk_size: int = 1 << 20) -> Path:
+                     chunk_size: int = 1 << 20, compression: str = "zstd", log_offset_ns: int = 0) -> Path:
     """Write IMU/speed/torque/truth rows as a bag, the way the node graph publishes them.
 
     Parameters
@@ -977,9 +977,9 @@ def write_sample_bag(directory: str | os.PathLike[str], rows: Iterable[Sequence[
         The bag directory (``BagWriter``).
     rows : iterable of (t, yaw_rate, lat_acc, speed, torque, truth)
         One per IMU sample, ``torque`` the torque applied over that sample
-        (``run_lockstep(..., record=rows)``).
+        (``run_lockstep(..., record=rows)``); ``t`` [s] is the stamp (rounded to the ns).
     rate : float, keyword-only
-        IMU rate [Hz] (sample k at ``k / rate``).
+        IMU rate [Hz] (for the truth decimation and the covariances).
     truth_rate : float, keyword-only
         ``/wheelset/true_adhesion`` rate [Hz], logged at the sample time.
     live : (t, value), optional
@@ -989,10 +989,15 @@ def write_sample_bag(directory: str | os.PathLike[str], rows: Iterable[Sequence[
     extra_topics : bool, keyword-only
         Also write ``/clock`` (every sample) and ``/wheelset/joint_states`` (every sample), which
         ``analyze`` must skip (benchmarks).
+    chunk_size, compression : keyword-only
+        As for ``BagWriter``.
+    log_offset_ns : int, keyword-only
+        Added to every log time (0: simulated time; an epoch offset imitates a bag recorded
+        on system time).
 
     Notes
     -----
-    Log time = publish time = the sample time. The speed of sample k is stamped ``t_k``; the
+    Log time = publish time = the sample time (+ ``log_offset_ns``). The speed of sample k is stamped ``t_k``; the
     torque applied at sample k is the one answering sample k-1, so ``/traction/torque`` is
     stamped and ``/traction/torque_cmd`` logged at ``t_{k-1}`` (``t_0 = 0``).
     """
@@ -1006,12 +1011,13 @@ def write_sample_bag(directory: str | os.PathLike[str], rows: Iterable[Sequence[
 
     want = set(topics)
     every_truth = max(1, int(round(rate / truth_rate)))
-    noise = ImuModel(rate=rate)
     imu = Imu()
     imu.header.frame_id = frame_id
     imu.orientation_covariance[0] = -1.0
-    imu.angular_velocity_covariance[8] = noise.gyro_sigma ** 2
-    imu.linear_acceleration_covariance[4] = noise.accel_sigma ** 2
+    if 10.0 <= rate <= 2000.0:  # else (rate tests) the covariances stay 0, "unknown"
+        noise = ImuModel(rate=rate)
+        imu.angular_velocity_covariance[8] = noise.gyro_sigma ** 2
+        imu.linear_acceleration_covariance[4] = noise.accel_sigma ** 2
     spd = TwistStamped()
     spd.header.frame_id = "base_link"
     wr = WrenchStamped()
@@ -1019,7 +1025,7 @@ def write_sample_bag(directory: str | os.PathLike[str], rows: Iterable[Sequence[
     js = JointState()
     js.name = ["wheel_right", "wheel_left"]
     types = dict(_TYPES)
-    with BagWriter(directory, force=force, chunk_size=chunk_size) as w:
+    with BagWriter(directory, force=force, chunk_size=chunk_size, compression=compression) as w:
         for name in _TYPES:
             if (name in want and name != TOPIC_ESTIMATE) or (name == TOPIC_ESTIMATE and live is not None):
                 w.add_topic(name, types[name])
@@ -1030,39 +1036,40 @@ def write_sample_bag(directory: str | os.PathLike[str], rows: Iterable[Sequence[
 
             clock = Clock()
         pending = sorted((int(round(float(tl) * 1e9)), float(v)) for tl, v in zip(*live)) if live is not None else []
+        off = int(log_offset_ns)
         li = 0
         prev_ns = 0
         for k, row in enumerate(rows, 1):
             t, yaw, acc, v, tq, truth = (float(x) for x in row[:6])
-            ns = int(round(k * 1e9 / rate))
+            ns = int(round(t * 1e9))
             sec, nsec = divmod(ns, 1_000_000_000)
             psec, pnsec = divmod(prev_ns, 1_000_000_000)
             if TOPIC_TORQUE in want:
                 wr.header.stamp.sec, wr.header.stamp.nanosec = psec, pnsec
                 wr.wrench.torque.y = tq
-                w.write(TOPIC_TORQUE, serialize_message(wr), prev_ns, prev_ns)
+                w.write(TOPIC_TORQUE, serialize_message(wr), prev_ns + off, prev_ns + off)
             if TOPIC_TORQUE_CMD in want:
-                w.write(TOPIC_TORQUE_CMD, serialize_message(Float64(data=tq)), prev_ns, prev_ns)
+                w.write(TOPIC_TORQUE_CMD, serialize_message(Float64(data=tq)), prev_ns + off, prev_ns + off)
             if extra_topics:
                 clock.clock.sec, clock.clock.nanosec = sec, nsec
-                w.write("/clock", serialize_message(clock), ns, ns)
+                w.write("/clock", serialize_message(clock), ns + off, ns + off)
             if TOPIC_IMU in want:
                 imu.header.stamp.sec, imu.header.stamp.nanosec = sec, nsec
                 imu.angular_velocity.z = yaw
                 imu.linear_acceleration.y = acc
-                w.write(TOPIC_IMU, serialize_message(imu), ns, ns)
+                w.write(TOPIC_IMU, serialize_message(imu), ns + off, ns + off)
             if TOPIC_TRUTH in want and k % every_truth == 0:
-                w.write(TOPIC_TRUTH, serialize_message(Float64(data=truth)), ns, ns)
+                w.write(TOPIC_TRUTH, serialize_message(Float64(data=truth)), ns + off, ns + off)
             if TOPIC_SPEED in want:
                 spd.header.stamp.sec, spd.header.stamp.nanosec = sec, nsec
                 spd.twist.linear.x = v
-                w.write(TOPIC_SPEED, serialize_message(spd), ns, ns)
+                w.write(TOPIC_SPEED, serialize_message(spd), ns + off, ns + off)
             if extra_topics:
                 js.header.stamp.sec, js.header.stamp.nanosec = sec, nsec
                 js.velocity = [v / 0.46, v / 0.46]
-                w.write("/wheelset/joint_states", serialize_message(js), ns, ns)
+                w.write("/wheelset/joint_states", serialize_message(js), ns + off, ns + off)
             while li < len(pending) and pending[li][0] <= ns:
-                w.write(TOPIC_ESTIMATE, serialize_message(Float64(data=pending[li][1])), ns, ns)
+                w.write(TOPIC_ESTIMATE, serialize_message(Float64(data=pending[li][1])), ns + off, ns + off)
                 li += 1
             prev_ns = ns
     return Path(directory)

@@ -1,0 +1,321 @@
+"""``analyze``: offline estimation over real MCAP bags written from a lockstep run.
+
+The bags are made the way the node graph publishes: ``run_lockstep(record=rows)`` gives the
+IMU samples, speed, applied torque and truth; :func:`write_sample_bag` serialises them with
+``rclpy.serialization`` into a ``BagWriter`` bag (IMU and speed stamped with the sample time,
+the torque applied at sample k stamped t_{k-1}, truth at 20 Hz by log time). ``analyze`` must
+then give back the lockstep estimator's numbers.
+
+Tolerance of the reproduction: the inputs go through CDR as float64 bit for bit, so the only
+difference between ``analyze`` (``estimate_batch``) and the lockstep ``Estimator`` is the order
+of floating-point operations of the batch and sample-by-sample code (observed ~1e-14). We use
+``atol = 1e-9`` and check that a one-sample torque misalignment changes the estimate by far
+more than that, so the test can fail for the error it guards against.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose, assert_array_equal
+
+from wheelrail_monitor.analyze import (CSV_COLUMNS, DEFAULT_SPEED, TOPIC_IMU, TOPIC_SPEED, TOPIC_TORQUE,
+                                       TOPIC_TORQUE_CMD, TOPIC_TRUTH, analyze, default_out_dir,
+                                       load_bag_arrays, write_sample_bag)
+from wheelrail_monitor.errors import BagError
+from wheelrail_monitor.imu import ImuModel
+from wheelrail_monitor.params import load_params
+from wheelrail_monitor.pipeline import LockstepResult, estimate_batch, run_lockstep
+from wheelrail_monitor.scenario import scenario_from_mapping
+
+RATE = 200.0
+ATOL = 1e-9
+ALL = (TOPIC_IMU, TOPIC_SPEED, TOPIC_TORQUE, TOPIC_TORQUE_CMD, TOPIC_TRUTH)
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def lockstep() -> tuple[LockstepResult, list[tuple[float, ...]]]:
+    """14 s of C_A, then C_C from 7 s, 200 Hz IMU."""
+    sc = scenario_from_mapping({"duration": 14.0, "seed": 3,
+                                "segments": [{"start": 0.0, "curve": "C_A"}, {"start": 7.0, "curve": "C_C"}]})
+    rows: list[tuple[float, ...]] = []
+    res = run_lockstep(load_params(), sc, record=rows)
+    return res, rows
+
+
+@pytest.fixture(scope="module")
+def bag(lockstep: tuple[LockstepResult, list[tuple[float, ...]]], tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The lockstep run as a bag with the live estimate (published when valid)."""
+    res, rows = lockstep
+    d = tmp_path_factory.mktemp("analyze") / "run1"
+    return write_sample_bag(d, rows, rate=RATE, live=(res.t[res.valid], res.adhesion[res.valid]))
+
+
+def _random_rows(n: int, rate: float, seed: int, t0: float = 0.0) -> list[tuple[float, ...]]:
+    rng = np.random.default_rng(seed)
+    t = t0 + np.arange(1, n + 1) / rate
+    return list(zip(t, 0.01 * rng.standard_normal(n), 0.2 * rng.standard_normal(n),
+                    25.0 + rng.random(n), 2e4 * rng.random(n), np.where(t < t0 + n / rate / 2, 0.4, 0.1)))
+
+
+def _run_cli(*args: str) -> subprocess.CompletedProcess[str]:
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    return subprocess.run([sys.executable, "-m", "wheelrail_monitor", "analyze", *args], capture_output=True,
+                          text=True, cwd=REPO, env=env, timeout=120)
+
+
+def test_reproduces_lockstep(bag: Path, lockstep: tuple[LockstepResult, list[tuple[float, ...]]],
+                             tmp_path: Path) -> None:
+    res, _ = lockstep
+    r = analyze(bag, tmp_path / "out", stream=open(os.devnull, "w"))
+    assert len(r.t) == len(res.t) == 280
+    assert_allclose(r.t, res.t, rtol=0, atol=1e-12)
+    assert_array_equal(r.valid, res.valid)
+    assert_allclose(r.estimate, res.adhesion, rtol=0, atol=ATOL, equal_nan=True)
+    assert_allclose(r.residuals, res.residuals, rtol=0, atol=ATOL)
+    assert_allclose(r.torque_ratio, res.torque_ratio, rtol=0, atol=ATOL)
+    assert r.truth is not None and r.live is not None
+    assert_array_equal(r.truth, res.truth)
+    # The live estimate was published only when valid: it matches exactly there, NaN elsewhere.
+    assert_allclose(r.live[res.valid], res.adhesion[res.valid], rtol=0, atol=ATOL)
+    assert np.all(np.isnan(r.live[~res.valid]))
+    assert r.arrays.rate == RATE
+    assert r.arrays.speed_source == TOPIC_SPEED and r.arrays.torque_source.startswith(TOPIC_TORQUE)
+
+
+def test_tolerance_catches_a_one_sample_torque_shift(lockstep: tuple[LockstepResult, list[tuple[float, ...]]]
+                                                     ) -> None:
+    res, rows = lockstep
+    a = np.array([r[:5] for r in rows]).T
+    shifted = np.concatenate([[0.0], a[4][:-1]])  # torque answering sample k applied at k
+    b = estimate_batch(load_params(), ImuModel(rate=RATE), a[0], a[1], a[2], a[3], shifted)
+    d = np.abs(b.adhesion - res.adhesion)
+    assert np.nanmax(d) > 1e3 * ATOL
+
+
+def test_alignment_rules(bag: Path, lockstep: tuple[LockstepResult, list[tuple[float, ...]]]) -> None:
+    _, rows = lockstep
+    a = load_bag_arrays(bag)
+    exp = np.array([r[:5] for r in rows]).T
+    assert_array_equal(a.yaw_rate, exp[1])
+    assert_array_equal(a.lat_acc, exp[2])
+    assert_array_equal(a.speed, exp[3])
+    assert_array_equal(a.torque, exp[4])
+    assert a.log_offset == 0.0
+    assert len(a.truth_v) == len(rows) // 10
+
+
+def test_outputs_exist_and_parse(bag: Path, lockstep: tuple[LockstepResult, list[tuple[float, ...]]],
+                                 tmp_path: Path) -> None:
+    import matplotlib.image
+
+    res, _ = lockstep
+    out = tmp_path / "o"
+    r = analyze(bag, out, stream=open(os.devnull, "w"))
+    with open(out / "estimate.csv", newline="") as fh:
+        table = list(csv.reader(fh))
+    assert tuple(table[0]) == CSV_COLUMNS
+    assert len(table) == 1 + len(res.t)
+    data = np.array(table[1:], float)
+    assert_allclose(data[:, 0], res.t, atol=1e-9)
+    assert_allclose(data[:, 1], res.adhesion, atol=1e-8, equal_nan=True)  # %.9g
+    assert_array_equal(data[:, 2].astype(bool), res.valid)
+    assert_array_equal(data[:, 3], res.truth)
+    img = matplotlib.image.imread(out / "estimate.png")
+    assert img.ndim == 3 and img.shape[0] > 100 and img.shape[1] > 100
+    assert (out / "summary.txt").read_text().strip() == r.summary
+
+
+def test_summary_names_segments(bag: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    r = analyze(bag, tmp_path / "o")
+    printed = capsys.readouterr().out
+    assert printed.strip() == r.summary
+    assert [s.curve for s in r.segments] == ["C_A", "C_C"]
+    assert [s.truth for s in r.segments] == [0.4, 0.1]
+    assert_allclose([s.start for s in r.segments], [0.0, 7.0], atol=1e-9)
+    for s in r.segments:
+        assert np.isfinite(s.settling_time) and s.settling_time < 3.0
+        assert s.steady_error < 0.02
+    lines = r.summary.splitlines()
+    assert any("C_A" in ln and "0.400" in ln for ln in lines)
+    assert any("C_C" in ln and "0.100" in ln for ln in lines)
+    assert "200 Hz" in r.summary and "2800 IMU samples" in r.summary and "14.000 s" in r.summary
+
+
+def test_refuses_to_overwrite_without_force(bag: Path, tmp_path: Path) -> None:
+    out = tmp_path / "o"
+    analyze(bag, out, stream=open(os.devnull, "w"))
+    (out / "estimate.csv").write_text("mine\n")
+    with pytest.raises(BagError, match="estimate.csv: already exists"):
+        analyze(bag, out, stream=open(os.devnull, "w"))
+    assert (out / "estimate.csv").read_text() == "mine\n"
+    p = _run_cli(str(bag), "--out", str(out))
+    assert p.returncode == 2
+    assert p.stderr.count("\n") == 1 and str(out / "estimate.csv") in p.stderr and "--force" in p.stderr
+    assert (out / "estimate.csv").read_text() == "mine\n"
+    p = _run_cli(str(bag), "--out", str(out), "--force")
+    assert p.returncode == 0, p.stderr
+    assert (out / "estimate.csv").read_text().startswith("t,estimate,valid")
+
+
+def test_bare_mcap_and_default_out_dir(bag: Path, lockstep: tuple[LockstepResult, list[tuple[float, ...]]],
+                                       tmp_path: Path) -> None:
+    res, _ = lockstep
+    mcap = tmp_path / "copy.mcap"
+    mcap.write_bytes((bag / "run1_0.mcap").read_bytes())
+    assert default_out_dir(mcap) == tmp_path / "copy_analysis"
+    assert default_out_dir(bag) == bag.parent / "run1_analysis"
+    r = analyze(mcap, stream=open(os.devnull, "w"))
+    assert r.out_dir == tmp_path / "copy_analysis" and r.csv_path.is_file()
+    assert_allclose(r.estimate, res.adhesion, rtol=0, atol=ATOL, equal_nan=True)
+
+
+def test_without_speed_uses_30_m_s(lockstep: tuple[LockstepResult, list[tuple[float, ...]]], tmp_path: Path) -> None:
+    _, rows = lockstep
+    d = write_sample_bag(tmp_path / "nospeed", rows, rate=RATE, topics=[t for t in ALL if t != TOPIC_SPEED])
+    r = analyze(d, tmp_path / "o", stream=open(os.devnull, "w"))
+    assert_array_equal(r.arrays.speed, np.full(len(rows), DEFAULT_SPEED))
+    assert "speed: default 30 m/s (no /vehicle/speed in the bag)" in r.summary
+    a = np.array([x[:5] for x in rows]).T
+    b = estimate_batch(load_params(), ImuModel(rate=RATE), a[0], a[1], a[2], np.full(len(rows), 30.0), a[4])
+    assert_allclose(r.estimate, b.adhesion, rtol=0, atol=ATOL, equal_nan=True)
+
+
+@pytest.mark.parametrize("offset_ns", [0, 1_765_000_000_123_456_789])
+def test_torque_cmd_by_log_time(lockstep: tuple[LockstepResult, list[tuple[float, ...]]], tmp_path: Path,
+                                offset_ns: int) -> None:
+    """Without /traction/torque the unstamped command is aligned by log time, also on system time."""
+    _, rows = lockstep
+    d = write_sample_bag(tmp_path / "cmd", rows[:600], rate=RATE, log_offset_ns=offset_ns,
+                         topics=[t for t in ALL if t != TOPIC_TORQUE])
+    a = load_bag_arrays(d)
+    assert_array_equal(a.torque, [r[4] for r in rows[:600]])
+    assert "/traction/torque_cmd" in a.torque_source
+    assert_array_equal(a.truth_at(a.t[9::10]), [r[5] for r in rows[9:600:10]])
+    assert abs(a.log_offset - offset_ns * 1e-9) < 1e-6
+
+
+def test_without_any_torque_warns(lockstep: tuple[LockstepResult, list[tuple[float, ...]]], tmp_path: Path) -> None:
+    _, rows = lockstep
+    d = write_sample_bag(tmp_path / "notq", rows[:400], rate=RATE, topics=(TOPIC_IMU, TOPIC_SPEED))
+    r = analyze(d, tmp_path / "o", stream=open(os.devnull, "w"))
+    assert_array_equal(r.arrays.torque, np.zeros(400))
+    assert "WARNING: no /traction/torque or /traction/torque_cmd" in r.summary
+    assert r.truth is None and "truth" not in r.csv_path.read_text().splitlines()[0]
+
+
+@pytest.mark.parametrize("frame_id,compression,chunk_size", [
+    ("", "zstd", 1 << 20), ("w", "lz4", 3000), ("wheelset_imu_link", "none", 5000), ("abcdefg", "zstd", 777)])
+def test_fast_reader_equals_deserialised(tmp_path: Path, frame_id: str, compression: str, chunk_size: int) -> None:
+    """Fields gathered from the CDR bytes == rclpy deserialize_message, over many chunks and frame_id lengths."""
+    rows = _random_rows(500, RATE, seed=len(frame_id))
+    d = write_sample_bag(tmp_path / "b", rows, rate=RATE, frame_id=frame_id, compression=compression,
+                         chunk_size=chunk_size, extra_topics=True, live=([r[0] for r in rows[::10]],
+                                                                         [r[5] for r in rows[::10]]))
+    fast, ref = load_bag_arrays(d), load_bag_arrays(d, fast=False)
+    for f in ("t", "yaw_rate", "lat_acc", "speed", "torque", "truth_t", "truth_v", "live_t", "live_v"):
+        assert_array_equal(getattr(fast, f), getattr(ref, f), err_msg=f)
+    assert fast.counts == ref.counts
+    assert_array_equal(fast.yaw_rate, [r[1] for r in rows])
+    assert_array_equal(fast.speed, [r[3] for r in rows])
+
+
+def test_bad_imu_samples_dropped_and_gap_restarts(tmp_path: Path) -> None:
+    rows = _random_rows(1000, RATE, seed=5)
+    rows[100] = (rows[100][0], float("nan"), *rows[100][2:])
+    rows[200] = (rows[199][0], *rows[200][1:])            # duplicate stamp
+    rows[300] = (rows[250][0], *rows[300][1:])            # out of order
+    rows[400] = (rows[400][0], 5.0, *rows[400][2:])       # beyond MAX_YAW_RATE
+    gap = [(r[0] + 0.5, *r[1:]) for r in rows[600:]]      # 0.5 s gap
+    rows = rows[:600] + gap
+    d = write_sample_bag(tmp_path / "bad", rows, rate=RATE)
+    a = load_bag_arrays(d)
+    assert a.dropped == {"non-finite": 1, "out of range": 1, "not after previous": 2}
+    assert np.all(np.diff(a.t) > 0) and len(a.t) == 996
+    r = analyze(d, tmp_path / "o", stream=open(os.devnull, "w"))
+    assert "gaps (estimator restarted): 1" in r.summary and "dropped IMU samples" in r.summary
+    cut = int(np.searchsorted(a.t, rows[600][0] - 1e-9))
+    p, imu = load_params(), ImuModel(rate=RATE)
+    second = estimate_batch(p, imu, a.t[cut:], a.yaw_rate[cut:], a.lat_acc[cut:], a.speed[cut:], a.torque[cut:])
+    tail = r.t >= a.t[cut]
+    assert_allclose(r.estimate[tail], second.adhesion, rtol=0, atol=ATOL, equal_nan=True)
+    assert not np.any(r.valid[tail][:19])  # a whole 1 s window is needed again after the gap
+
+
+@pytest.mark.parametrize("rate,match", [(30.0, "not a multiple of the 20 Hz output rate"),
+                                        (5000.0, "outside 10..2000 Hz")])
+def test_bad_rate(tmp_path: Path, rate: float, match: str) -> None:
+    d = write_sample_bag(tmp_path / "r", _random_rows(60, rate, seed=1), rate=rate)
+    with pytest.raises(BagError, match=match) as ei:
+        load_bag_arrays(d)
+    assert str(d) in str(ei.value)
+
+
+def _no_imu_bag(tmp_path: Path) -> Path:
+    return write_sample_bag(tmp_path / "noimu", _random_rows(50, RATE, seed=2), rate=RATE, topics=(TOPIC_SPEED,))
+
+
+@pytest.mark.parametrize("kind", ["missing", "empty", "random", "corrupt", "no_imu", "directory"])
+def test_bad_inputs_exit_2_with_one_line(tmp_path: Path, kind: str) -> None:
+    if kind == "missing":
+        target, name = tmp_path / "nothing_here", "nothing_here"
+    elif kind == "empty":
+        target = tmp_path / "empty.mcap"
+        target.write_bytes(b"")
+        name = "empty.mcap"
+    elif kind == "random":
+        target = tmp_path / "noise.mcap"
+        target.write_bytes(np.random.default_rng(9).bytes(4096))
+        name = "noise.mcap"
+    elif kind == "corrupt":  # MCAP magic at both ends, garbage between
+        target = tmp_path / "garbage.mcap"
+        magic = b"\x89MCAP0\r\n"
+        target.write_bytes(magic + np.random.default_rng(8).bytes(4096) + magic)
+        name = "garbage.mcap"
+    elif kind == "no_imu":
+        target, name = _no_imu_bag(tmp_path), "noimu"
+    else:
+        target = tmp_path / "plain_dir"
+        target.mkdir()
+        name = "plain_dir"
+    p = _run_cli(str(target), "--out", str(tmp_path / "out"))
+    assert p.returncode == 2
+    assert p.stdout == ""
+    assert p.stderr.count("\n") == 1 and p.stderr.startswith("wheelrail-monitor analyze: error: ")
+    assert name in p.stderr and "Traceback" not in p.stderr
+    assert not (tmp_path / "out" / "estimate.csv").exists()
+
+
+def test_progress_bar_only_on_a_terminal_for_long_bags(tmp_path: Path) -> None:
+    import io
+    import pty
+
+    long_bag = write_sample_bag(tmp_path / "long", _random_rows(31 * 20, 20.0, seed=4), rate=20.0)
+    short_bag = write_sample_bag(tmp_path / "short", _random_rows(20 * 20, 20.0, seed=4), rate=20.0)
+    master, slave = pty.openpty()
+    try:
+        with open(slave, "w", closefd=False) as tty:
+            analyze(long_bag, tmp_path / "o1", stream=open(os.devnull, "w"), progress_stream=tty)
+            os.set_blocking(master, False)
+            shown = os.read(master, 65536).decode()
+            analyze(short_bag, tmp_path / "o2", stream=open(os.devnull, "w"), progress_stream=tty)
+            analyze(long_bag, tmp_path / "o3", stream=open(os.devnull, "w"), progress_stream=tty, progress=False)
+            try:
+                more = os.read(master, 65536).decode()
+            except BlockingIOError:
+                more = ""
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert "analyze: reading" in shown and "100 %" in shown and "estimating" in shown
+    assert more == ""
+    pipe = io.StringIO()
+    analyze(long_bag, tmp_path / "o4", stream=open(os.devnull, "w"), progress_stream=pipe)
+    assert pipe.getvalue() == ""
