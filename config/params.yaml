@@ -38,6 +38,7 @@ kalman_bank:
     track_noise_scale: 0.01     # multiplier on the track-input intensity pi A_a v
     speed_min: 3.0              # below this speed [m/s] the filters hold
     initial_speed: 30.0         # speed until the first /vehicle/speed message [m/s]
+    speed_wait: 0.2             # wall seconds an IMU sample waits for the speed of its stamp
     max_yaw_rate: 2.0           # |yaw rate| beyond this is rejected [rad/s]
     max_lat_acc: 50.0           # |lateral acceleration| beyond this is rejected [m/s^2]
     frame_id: ""                # expected IMU frame_id (empty: any)

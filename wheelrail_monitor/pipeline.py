@@ -44,6 +44,7 @@ __all__ = [
     "run_lockstep",
     "settling_time",
     "segment_summary",
+    "stamp_time",
 ]
 
 RESIDUAL_INPUTS = ("r1", "r2", "r3", "r4")
@@ -277,7 +278,7 @@ def run_lockstep(params: WheelsetParams, scenario: Scenario, *, imu: ImuModel | 
             rows.append(out)
             truth.append(s.true_adhesion)
             curve.append(s.curve)
-        torque = ctl.update(s.t, s.omega_R, s.omega_L, s.speed)
+        torque = ctl.update(stamp_time(s.t), s.omega_R, s.omega_L, s.speed)
     return LockstepResult(
         t=np.array([r.t for r in rows]),
         adhesion=np.array([r.adhesion for r in rows]),
@@ -287,6 +288,16 @@ def run_lockstep(params: WheelsetParams, scenario: Scenario, *, imu: ImuModel | 
         valid=np.array([r.valid for r in rows]),
         curve=curve,
     )
+
+
+def stamp_time(t: float) -> float:
+    """``t`` as it arrives in a ROS message: rounded to whole nanoseconds, then ``sec + 1e-9 nsec``.
+
+    The graph's nodes see sample times through ``builtin_interfaces/Time``; the lockstep loop
+    feeds the controller the same rounded times, so that both give the same torques bit for bit.
+    """
+    sec, nsec = divmod(int(round(t * 1e9)), 1_000_000_000)
+    return sec + 1e-9 * nsec
 
 
 def settling_time(t: NDArray[np.float64], estimate: NDArray[np.float64], truth: NDArray[np.float64], *,

@@ -175,12 +175,13 @@ class DrainingSubscription:
         Subscription QoS; its depth must cover a poll period plus stalls.
     callback : callable(msg)
         Called for every message, in arrival order.
-    poll_period : float
-        Seconds between two drains.
+    poll_period : float or None
+        Seconds between two drains; ``None``: no timer, the owner calls :meth:`drain` (to drain
+        several queues in a fixed order).
     """
 
     def __init__(self, owner: Node, msg_type: type, topic: str, qos: QoSProfile,
-                 callback: Callable[[Any], None], poll_period: float) -> None:
+                 callback: Callable[[Any], None], poll_period: float | None) -> None:
         self._io = rclpy.create_node(f"{owner.get_name()}_io", namespace=owner.get_namespace(),
                                      context=owner.context, start_parameter_services=False,
                                      enable_rosout=False)
@@ -189,7 +190,8 @@ class DrainingSubscription:
         self._callback = callback
         self.taken = 0
         self.topic = self._sub.topic_name
-        self._timer = owner.create_timer(poll_period, self.drain, clock=steady_clock())
+        self._timer = (owner.create_timer(poll_period, self.drain, clock=steady_clock())
+                       if poll_period is not None else None)
 
     def drain(self) -> int:
         """Take and handle every queued message; returns how many."""
@@ -211,7 +213,8 @@ class DrainingSubscription:
 
     def destroy(self) -> None:
         """Destroy the companion node."""
-        self._timer.cancel()
+        if self._timer is not None:
+            self._timer.cancel()
         self._io.destroy_node()
 
 
@@ -246,7 +249,7 @@ class GraphNode(Node):
         self._drains: list[DrainingSubscription] = []
 
     def draining(self, msg_type: type, topic: str, qos: QoSProfile, callback: Callable[[Any], None],
-                 poll_period: float) -> DrainingSubscription:
+                 poll_period: float | None) -> DrainingSubscription:
         """Create a :class:`DrainingSubscription` owned by this node."""
         d = DrainingSubscription(self, msg_type, topic, qos, callback, poll_period)
         self._drains.append(d)

@@ -74,7 +74,8 @@ class FisEstimatorNode(GraphNode):
         self.pub_level = self.create_publisher(Float64, "/adhesion/level", QOS["output"])
         self.pub_valid = self.create_publisher(Bool, "/adhesion/valid", QOS["output"])
         self.create_subscription(Float64MultiArray, "/estimator/residual_rms", self._on_rms, QOS["internal"])
-        self.create_subscription(WrenchStamped, "/traction/torque", self._on_torque, QOS["control"])
+        self._stamped_topic = self.create_subscription(WrenchStamped, "/traction/torque", self._on_torque,
+                                                       QOS["control"]).topic_name
         self.create_subscription(Float64, "/traction/torque_cmd", self._on_torque_cmd, QOS["control"])
         self._torques: deque[tuple[float, float]] = deque()
         self._t_torque = -math.inf        # newest torque stamp seen
@@ -100,14 +101,15 @@ class FisEstimatorNode(GraphNode):
         self._add_torque(stamp_to_float(msg.header.stamp), x * self._norm)
 
     def _on_torque_cmd(self, msg: Float64) -> None:
-        if time.monotonic() - self._stamped_seen < 1.0 or not math.isfinite(msg.data):
+        if (time.monotonic() - self._stamped_seen < 1.0 or not math.isfinite(msg.data)
+                or self.count_publishers(self._stamped_topic) > 0):
             return
         t = self._t_rms if self._t_rms > -math.inf else 0.0
         self._add_torque(max(t, self._t_torque), msg.data * self._norm)
 
     def _add_torque(self, t: float, ratio: float) -> None:
-        if t < self._t_torque:
-            return  # out of order: ignore
+        if t <= self._t_torque:
+            return  # out of order, or a repeated answer to the same sample: ignore
         self._torques.append((t, ratio))
         self._t_torque = t
         horizon = t - self.torque_window - 5.0 / self.rate - 1.0

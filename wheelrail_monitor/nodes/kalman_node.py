@@ -2,7 +2,9 @@
 
 Subscribes ``/wheelset/imu`` (``sensor_msgs/Imu``, drained every ``poll_period``; QoS best
 effort, keep last 500) and ``/vehicle/speed`` (``geometry_msgs/TwistStamped``, drained; the
-speed schedules the gains). Publishes ``/estimator/residuals``
+speed schedules the gains). Each IMU sample is filtered with the last speed whose stamp is not
+after its own (it waits up to ``speed_wait`` s of wall time for it), so the result does not
+depend on message timing. Publishes ``/estimator/residuals``
 (``std_msgs/Float64MultiArray``, reliable): every ``decimation`` IMU samples one message with a
 ``samples x (1 + n)`` matrix, rows ``[t, E_1, ..., E_n]`` (``t`` the IMU stamp [s]), the layout
 dims labelled ``sample`` and ``t,E1..En``.
@@ -18,7 +20,8 @@ and the reason) once per ``diagnostics_period``.
 from __future__ import annotations
 
 import math
-from collections import Counter
+import time
+from collections import Counter, deque
 from typing import Any
 
 from geometry_msgs.msg import TwistStamped
@@ -27,7 +30,8 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from wheelrail_monitor.imu import ImuModel
 from wheelrail_monitor.kalman import DESIGN_CURVES, BankConfig, KalmanBank
-from wheelrail_monitor.nodes.common import OK, QOS, WARN, GraphNode, diagnostic_status, run_node, stamp_to_float
+from wheelrail_monitor.nodes.common import (OK, QOS, WARN, GraphNode, diagnostic_status, run_node, stamp_to_float,
+                                            steady_clock)
 from wheelrail_monitor.params import load_params
 
 __all__ = ["KalmanBankNode", "main"]
@@ -63,9 +67,14 @@ class KalmanBankNode(GraphNode):
         self.bank.gains(self.default_speed)  # design the schedule cell of the start speed now
 
         self.pub = self.create_publisher(Float64MultiArray, "/estimator/residuals", QOS["internal"])
-        self.sub_imu = self.draining(Imu, "/wheelset/imu", QOS["imu"], self._on_imu, poll)
-        self.sub_speed = self.draining(TwistStamped, "/vehicle/speed", QOS["control"], self._on_speed, poll)
+        self.sub_imu = self.draining(Imu, "/wheelset/imu", QOS["imu"], self._queue_imu, None)
+        self.sub_speed = self.draining(TwistStamped, "/vehicle/speed", QOS["control"], self._on_speed, None)
+        self.speed_wait = P.float_("speed_wait", 0.2, "wall seconds an IMU sample waits for its speed", 0.0, 10.0)
+        self.create_timer(poll, self._drain, clock=steady_clock())
         self.speed = self.default_speed
+        self._speeds: deque[tuple[float, float]] = deque()
+        self._t_speed = -math.inf
+        self._imu_wait: deque[tuple[Imu, float]] = deque()
         self._rows: list[float] = []
         self._t_last = -math.inf
         self.accepted = 0
@@ -79,12 +88,35 @@ class KalmanBankNode(GraphNode):
                                                     size=n + 1, stride=n + 1)]
         self.create_timer(self.diag_period, self._diagnostics)
 
+    def _drain(self) -> None:
+        """Speeds first, then IMU samples; a sample is filtered with the speed of its own stamp."""
+        self.sub_speed.drain()
+        self.sub_imu.drain()
+        now = time.monotonic()
+        no_speed = self.sub_speed.publisher_count() == 0 and not self._speeds
+        while self._imu_wait:
+            msg, arrived = self._imu_wait[0]
+            t = stamp_to_float(msg.header.stamp)
+            if t > self._t_speed + 1e-9 and not no_speed and now - arrived < self.speed_wait:
+                break
+            self._imu_wait.popleft()
+            while len(self._speeds) > 1 and self._speeds[1][0] <= t + 1e-9:
+                self._speeds.popleft()
+            if self._speeds and self._speeds[0][0] <= t + 1e-9:
+                self.speed = self._speeds[0][1]
+            self._on_imu(msg)
+
+    def _queue_imu(self, msg: Imu) -> None:
+        self._imu_wait.append((msg, time.monotonic()))
+
     def _on_speed(self, msg: TwistStamped) -> None:
         v = msg.twist.linear.x
-        if math.isfinite(v) and 0.0 <= v <= 150.0:
-            self.speed = v
-        else:
+        t = stamp_to_float(msg.header.stamp)
+        if not (math.isfinite(v) and 0.0 <= v <= 150.0):
             self.rejected["speed: out of range or not finite"] += 1
+        elif t > self._t_speed:
+            self._speeds.append((t, v))
+            self._t_speed = t
 
     def _reject(self, why: str) -> None:
         self.rejected[why] += 1

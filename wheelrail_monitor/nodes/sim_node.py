@@ -125,6 +125,8 @@ class WheelsetSimNode(GraphNode):
         self._awaiting = False
         self._await_since = 0.0
         self._timeouts = 0
+        self._sent_at = 0.0
+        self.resends = 0
         self._started = False
         self._clock_sent = False
         self._start_wall = 0.0
@@ -228,6 +230,11 @@ class WheelsetSimNode(GraphNode):
         while self._k < target and steps < cfg.steps_per_tick:
             if self._awaiting:
                 if now - self._await_since < cfg.torque_timeout:
+                    if now - self._sent_at > 0.1:
+                        # Re-send the request: a first message can be lost while discovery is
+                        # still matching endpoints; traction_pi answers a repeated stamp with the
+                        # torque it already computed for it.
+                        self._resend()
                     break
                 self._timeouts += 1
                 if self._timeouts == 1 or self._timeouts % 100 == 0:
@@ -272,9 +279,16 @@ class WheelsetSimNode(GraphNode):
         self._speed.twist.linear.x = v
         self.pub_joint.publish(self._joint)
         self.pub_speed.publish(self._speed)
+        self._sent_at = time.monotonic()
         if self.count_publishers(self.sub_torque.topic_name) > 0:
             self._awaiting = True
-            self._await_since = time.monotonic()
+            self._await_since = self._sent_at
+
+    def _resend(self) -> None:
+        self.pub_joint.publish(self._joint)
+        self.pub_speed.publish(self._speed)
+        self._sent_at = time.monotonic()
+        self.resends += 1
 
     def _publish_clock(self, t: float) -> None:
         self._clock.clock = float_to_stamp(t)
