@@ -163,6 +163,12 @@ def test_refuses_to_overwrite_without_force(bag: Path, tmp_path: Path) -> None:
     p = _run_cli(str(bag), "--out", str(out), "--force")
     assert p.returncode == 0, p.stderr
     assert (out / "estimate.csv").read_text().startswith("t,estimate,valid")
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "estimate.png").write_bytes(b"not mine to replace")
+    with pytest.raises(BagError, match="estimate.png: already exists"):
+        analyze(bag, other, stream=open(os.devnull, "w"))
+    assert sorted(x.name for x in other.iterdir()) == ["estimate.png"]
 
 
 def test_bare_mcap_and_default_out_dir(bag: Path, lockstep: tuple[LockstepResult, list[tuple[float, ...]]],
@@ -211,14 +217,17 @@ def test_without_any_torque_warns(lockstep: tuple[LockstepResult, list[tuple[flo
     assert r.truth is None and "truth" not in r.csv_path.read_text().splitlines()[0]
 
 
-@pytest.mark.parametrize("frame_id,compression,chunk_size", [
-    ("", "zstd", 1 << 20), ("w", "lz4", 3000), ("wheelset_imu_link", "none", 5000), ("abcdefg", "zstd", 777)])
-def test_fast_reader_equals_deserialised(tmp_path: Path, frame_id: str, compression: str, chunk_size: int) -> None:
-    """Fields gathered from the CDR bytes == rclpy deserialize_message, over many chunks and frame_id lengths."""
+@pytest.mark.parametrize("frame_id,compression,chunk_size,quantum", [
+    ("", "zstd", 1 << 20, 0), ("w", "lz4", 3000, 0), ("wheelset_imu_link", "none", 5000, 0),
+    ("abcdefg", "zstd", 777, 20_000_000)])
+def test_fast_reader_equals_deserialised(tmp_path: Path, frame_id: str, compression: str, chunk_size: int,
+                                         quantum: int) -> None:
+    """Fields gathered from the CDR bytes == rclpy deserialize_message, over many chunks, frame_id
+    lengths, compressions, and log times shared by several samples (as on simulated time)."""
     rows = _random_rows(500, RATE, seed=len(frame_id))
     d = write_sample_bag(tmp_path / "b", rows, rate=RATE, frame_id=frame_id, compression=compression,
-                         chunk_size=chunk_size, extra_topics=True, live=([r[0] for r in rows[::10]],
-                                                                         [r[5] for r in rows[::10]]))
+                         chunk_size=chunk_size, extra_topics=True, log_quantum_ns=quantum,
+                         live=([r[0] for r in rows[::10]], [r[5] for r in rows[::10]]))
     fast, ref = load_bag_arrays(d), load_bag_arrays(d, fast=False)
     for f in ("t", "yaw_rate", "lat_acc", "speed", "torque", "truth_t", "truth_v", "live_t", "live_v"):
         assert_array_equal(getattr(fast, f), getattr(ref, f), err_msg=f)

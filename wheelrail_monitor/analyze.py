@@ -310,8 +310,11 @@ def _read_topics(reader: Any, topics: dict[str, str], progress: Callable[[float]
                     parts[t].extend((a, b, c, d + (i << 48)) for a, b, c, d in p)
         except _NeedsGeneric:
             generic = True
-        except (OSError, ValueError, IndexError, KeyError) as exc:
-            raise BagError(f"{reader.path}: corrupt MCAP file ({type(exc).__name__}: {exc})") from None
+        except BagError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - struct, zstd, lz4, index errors on a corrupt file
+            text = (str(exc).strip().splitlines() or [""])[0]
+            raise BagError(f"{reader.path}: corrupt MCAP file ({type(exc).__name__}: {text})") from None
     if generic:
         parts = _read_generic(reader, topics, progress)
     return {t: _concat(parts[t], _stamped(ty), 2 if ty == "sensor_msgs/msg/Imu" else 1)
@@ -790,38 +793,38 @@ def _write_csv(path: Path, cols: dict[str, NDArray[Any]], *, force: bool) -> Non
         raise BagError(f"{path}: cannot write ({exc.strerror})") from None
 
 
-def _plot(path: Path, *, t: F64, est: F64, valid: NDArray[np.bool_],
-          truth: F64 | None, live: F64 | None, segs: Sequence[SegmentStats], title: str) -> None:
-    import matplotlib
+def _plot(path: Path, *, t: F64, est: F64, valid: NDArray[np.bool_], truth: F64 | None, live: F64 | None,
+          segs: Sequence[SegmentStats], title: str, force: bool) -> None:
+    """PNG of estimate, live estimate and truth over time, segments shaded (Agg, no pyplot)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(11, 4.5), dpi=100)
+    fig = Figure(figsize=(11, 4.5), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.12, top=0.92)
+    for i, s in enumerate(segs):
+        ax.axvspan(s.start, s.end, color=("#dde8f5" if i % 2 == 0 else "#f5e8d5"), lw=0, zorder=0)
+        ax.text(s.start, 0.99, f" {s.truth:.2f} {s.curve}".rstrip(), transform=ax.get_xaxis_transform(),
+                va="top", ha="left", fontsize=8)
+    if truth is not None:
+        ax.step(t, truth, where="post", color="k", lw=1.2, label="truth", zorder=2)
+    if live is not None:
+        ax.plot(t, live, color="C1", lw=2.5, alpha=0.5, label="live /adhesion/estimate", zorder=3)
+    ax.plot(t, np.where(valid, est, np.nan), color="C0", lw=1.0, label="estimate (offline, valid)", zorder=4)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("adhesion [-]")
+    ax.set_title(title, fontsize=9)
+    ax.set_ylim(bottom=0.0)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper right", fontsize=8)
     try:
-        for i, s in enumerate(segs):
-            ax.axvspan(s.start, s.end, color=("#dde8f5" if i % 2 == 0 else "#f5e8d5"), lw=0, zorder=0)
-            ax.text(s.start, 1.0, f" {s.truth:.2f} {s.curve}".rstrip(), transform=ax.get_xaxis_transform(),
-                    va="top", ha="left", fontsize=8)
-        shown = np.where(valid, est, np.nan)
-        if truth is not None:
-            ax.step(t, truth, where="post", color="k", lw=1.2, label="truth", zorder=2)
-        if live is not None:
-            ax.plot(t, live, color="C1", lw=2.5, alpha=0.5, label="live /adhesion/estimate", zorder=3)
-        ax.plot(t, shown, color="C0", lw=1.0, label="estimate (offline, valid)", zorder=4)
-        ax.set_xlabel("time [s]")
-        ax.set_ylabel("adhesion [-]")
-        ax.set_title(title, fontsize=9)
-        ax.set_ylim(bottom=0.0)
-        ax.grid(alpha=0.3)
-        ax.legend(loc="upper right", fontsize=8)
-        fig.tight_layout()
-        try:
-            fig.savefig(path)
-        except OSError as exc:
-            raise BagError(f"{path}: cannot write ({exc.strerror})") from None
-    finally:
-        plt.close(fig)
+        with open(path, "wb" if force else "xb") as fh:
+            fig.savefig(fh, format="png")
+    except FileExistsError:
+        raise BagError(f"{path}: already exists (use --force to overwrite)") from None
+    except OSError as exc:
+        raise BagError(f"{path}: cannot write ({exc.strerror})") from None
 
 
 class _Progress:
@@ -895,8 +898,10 @@ def analyze(path: str | os.PathLike[str], out_dir: str | os.PathLike[str] | None
     csv_path, plot_path, summary_path = out / CSV_NAME, out / PLOT_NAME, out / SUMMARY_NAME
     if out.exists() and not out.is_dir():
         raise BagError(f"{out}: exists and is not a directory")
-    if csv_path.exists() and not force:
-        raise BagError(f"{csv_path}: already exists (use --force to overwrite)")
+    if not force:
+        for f in (csv_path, plot_path, summary_path):
+            if f.exists():
+                raise BagError(f"{f}: already exists (use --force to overwrite)")
     pstream = progress_stream or sys.stderr
     show = False
     if progress and getattr(pstream, "isatty", lambda: False)():
@@ -938,12 +943,15 @@ def analyze(path: str | os.PathLike[str], out_dir: str | os.PathLike[str] | None
     c3 = time.perf_counter()
     timings["csv"] = c3 - c2
     _plot(plot_path, t=t, est=res.adhesion, valid=res.valid, truth=truth, live=live, segs=segs,
-          title=f"{a.path.name}: adhesion estimate ({a.rate:g} Hz IMU, {len(t)} estimates)")
+          title=f"{a.path.name}: adhesion estimate ({a.rate:g} Hz IMU, {len(t)} estimates)", force=force)
     c4 = time.perf_counter()
     timings["plot"] = c4 - c3
     text += f"\nwrote: {csv_path}, {plot_path}, {summary_path}"
     try:
-        summary_path.write_text(text + "\n")
+        with open(summary_path, "w" if force else "x") as fh:
+            fh.write(text + "\n")
+    except FileExistsError:
+        raise BagError(f"{summary_path}: already exists (use --force to overwrite)") from None
     except OSError as exc:
         raise BagError(f"{summary_path}: cannot write ({exc.strerror})") from None
     print(text, file=stream or sys.stdout, flush=True)
@@ -968,7 +976,8 @@ def write_sample_bag(directory: str | os.PathLike[str], rows: Iterable[Sequence[
                      topics: Iterable[str] = (TOPIC_IMU, TOPIC_SPEED, TOPIC_TORQUE, TOPIC_TORQUE_CMD,
                                               TOPIC_TRUTH),
                      frame_id: str = "wheelset", extra_topics: bool = False, force: bool = False,
-                     chunk_size: int = 1 << 20, compression: str = "zstd", log_offset_ns: int = 0) -> Path:
+                     chunk_size: int = 1 << 20, compression: str = "zstd", log_offset_ns: int = 0,
+                     log_quantum_ns: int = 0) -> Path:
     """Write IMU/speed/torque/truth rows as a bag, the way the node graph publishes them.
 
     Parameters
@@ -994,6 +1003,9 @@ def write_sample_bag(directory: str | os.PathLike[str], rows: Iterable[Sequence[
     log_offset_ns : int, keyword-only
         Added to every log time (0: simulated time; an epoch offset imitates a bag recorded
         on system time).
+    log_quantum_ns : int, keyword-only
+        Round log times down to multiples of this (a recorder on simulated time stamps with
+        the last ``/clock`` value, so several samples share a log time); 0: exact.
 
     Notes
     -----
@@ -1037,6 +1049,7 @@ def write_sample_bag(directory: str | os.PathLike[str], rows: Iterable[Sequence[
             clock = Clock()
         pending = sorted((int(round(float(tl) * 1e9)), float(v)) for tl, v in zip(*live)) if live is not None else []
         off = int(log_offset_ns)
+        q = int(log_quantum_ns)
         li = 0
         prev_ns = 0
         for k, row in enumerate(rows, 1):
@@ -1044,32 +1057,34 @@ def write_sample_bag(directory: str | os.PathLike[str], rows: Iterable[Sequence[
             ns = int(round(t * 1e9))
             sec, nsec = divmod(ns, 1_000_000_000)
             psec, pnsec = divmod(prev_ns, 1_000_000_000)
+            ln = off + (ns - ns % q if q else ns)
+            lp = off + (prev_ns - prev_ns % q if q else prev_ns)
             if TOPIC_TORQUE in want:
                 wr.header.stamp.sec, wr.header.stamp.nanosec = psec, pnsec
                 wr.wrench.torque.y = tq
-                w.write(TOPIC_TORQUE, serialize_message(wr), prev_ns + off, prev_ns + off)
+                w.write(TOPIC_TORQUE, serialize_message(wr), lp, lp)
             if TOPIC_TORQUE_CMD in want:
-                w.write(TOPIC_TORQUE_CMD, serialize_message(Float64(data=tq)), prev_ns + off, prev_ns + off)
+                w.write(TOPIC_TORQUE_CMD, serialize_message(Float64(data=tq)), lp, lp)
             if extra_topics:
                 clock.clock.sec, clock.clock.nanosec = sec, nsec
-                w.write("/clock", serialize_message(clock), ns + off, ns + off)
+                w.write("/clock", serialize_message(clock), ln, ln)
             if TOPIC_IMU in want:
                 imu.header.stamp.sec, imu.header.stamp.nanosec = sec, nsec
                 imu.angular_velocity.z = yaw
                 imu.linear_acceleration.y = acc
-                w.write(TOPIC_IMU, serialize_message(imu), ns + off, ns + off)
+                w.write(TOPIC_IMU, serialize_message(imu), ln, ln)
             if TOPIC_TRUTH in want and k % every_truth == 0:
-                w.write(TOPIC_TRUTH, serialize_message(Float64(data=truth)), ns + off, ns + off)
+                w.write(TOPIC_TRUTH, serialize_message(Float64(data=truth)), ln, ln)
             if TOPIC_SPEED in want:
                 spd.header.stamp.sec, spd.header.stamp.nanosec = sec, nsec
                 spd.twist.linear.x = v
-                w.write(TOPIC_SPEED, serialize_message(spd), ns + off, ns + off)
+                w.write(TOPIC_SPEED, serialize_message(spd), ln, ln)
             if extra_topics:
                 js.header.stamp.sec, js.header.stamp.nanosec = sec, nsec
                 js.velocity = [v / 0.46, v / 0.46]
-                w.write("/wheelset/joint_states", serialize_message(js), ns + off, ns + off)
+                w.write("/wheelset/joint_states", serialize_message(js), ln, ln)
             while li < len(pending) and pending[li][0] <= ns:
-                w.write(TOPIC_ESTIMATE, serialize_message(Float64(data=pending[li][1])), ns + off, ns + off)
+                w.write(TOPIC_ESTIMATE, serialize_message(Float64(data=pending[li][1])), ln, ln)
                 li += 1
             prev_ns = ns
     return Path(directory)

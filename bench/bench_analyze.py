@@ -1,0 +1,242 @@
+"""Benchmark of ``wheelrail-monitor analyze``: whole process and where the time goes.
+
+Writes a bag of ``--duration`` simulated seconds of ``--rate`` Hz data the way the node graph
+records it (``/wheelset/imu``, ``/vehicle/speed``, ``/traction/torque``,
+``/traction/torque_cmd``, ``/wheelset/true_adhesion`` at 20 Hz, plus ``/clock`` and
+``/wheelset/joint_states`` at the IMU rate that ``analyze`` must skip), from a lockstep run of
+``--sim`` seconds repeated to the duration; then
+
+1. times the whole ``python -m wheelrail_monitor analyze BAG --force`` process (wall clock,
+   ``--repeat`` runs) and prints simulated seconds per wall second (target >= 1000);
+2. splits the time: interpreter start-up and imports, reading (MCAP chunks + CDR fields),
+   estimation (Kalman bank recursion, RMS windows, FIS), CSV, plot; and compares the
+   reading path with the mcap library iterator and ``rclpy`` deserialisation.
+
+Usage: ``.venv/bin/python bench/bench_analyze.py [--duration 600] [--rate 200] [--repeat 3]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from wheelrail_monitor.analyze import TOPIC_IMU, analyze, load_bag_arrays, write_sample_bag  # noqa: E402
+from wheelrail_monitor.imu import ImuModel  # noqa: E402
+from wheelrail_monitor.params import load_params  # noqa: E402
+from wheelrail_monitor.pipeline import EstimatorConfig, run_lockstep  # noqa: E402
+from wheelrail_monitor.scenario import scenario_from_mapping  # noqa: E402
+
+
+def _rows(sim: float, duration: float, rate: float) -> list[tuple[float, ...]]:
+    segs = [{"start": 0.0, "curve": "C_A"}, {"start": sim / 4, "curve": "C_C"},
+            {"start": sim / 2, "curve": "C_F"}, {"start": 3 * sim / 4, "curve": "C_B"}]
+    sc = scenario_from_mapping({"duration": sim, "seed": 11, "segments": segs})
+    base: list[tuple[float, ...]] = []
+    run_lockstep(load_params(), sc, imu=ImuModel(rate=rate), record=base)
+    n = int(round(duration * rate))
+    return [((k + 1) / rate, *base[k % len(base)][1:]) for k in range(n)]
+
+
+def _best(f: Callable[[], object], n: int) -> float:
+    """Best wall time of ``n`` calls [s]."""
+    out = []
+    for _ in range(max(1, n)):
+        t0 = time.perf_counter()
+        f()
+        out.append(time.perf_counter() - t0)
+    return min(out)
+
+
+def modal_run_batch(bank: Any, yaw_rate: NDArray[np.float64], lat_acc: NDArray[np.float64],
+                    speed: NDArray[np.float64]) -> NDArray[np.float64]:
+    """A proposal for ``KalmanBank.run_batch`` (owned by kalman.py), measured here only.
+
+    Within a run of constant gains the a-posteriori recursion ``x_k = M x_{k-1} + L z_k`` is
+    linear time-invariant; with ``M = V diag(lam) V^-1`` each mode ``y = V^-1 x`` obeys the
+    scalar recursion ``y_k = lam y_{k-1} + w_k``, which ``scipy.signal.lfilter`` runs in C.
+    The predicted measurements are ``C Phi x_{k-1} = (C Phi V) y_{k-1}``.
+    """
+    from scipy.signal import lfilter
+
+    from wheelrail_monitor.kalman import N_X, N_Z
+
+    z = np.column_stack([yaw_rate, lat_acc])
+    n_s = len(z)
+    v = np.asarray(speed, float)
+    idx = np.round(np.maximum(v, bank.config.speed_min) / bank.config.speed_step).astype(np.int64)
+    running = v >= bank.config.speed_min
+    out = np.zeros((n_s, bank.n))
+    x = np.zeros(N_X * bank.n)
+    cuts = np.flatnonzero(np.diff(idx) != 0) + 1
+    for lo, hi in zip(np.r_[0, cuts].tolist(), np.r_[cuts, n_s].tolist()):
+        if not running[lo]:
+            continue
+        g = bank.gains(float(v[lo]))
+        lam, V = np.linalg.eig(g.M)
+        Vi = np.linalg.inv(V)
+        W = z[lo:hi] @ (Vi @ g.L).T
+        Y = np.empty((hi - lo + 1, len(lam)), complex)
+        Y[0] = Vi @ x
+        for i in range(len(lam)):
+            Y[1:, i] = lfilter([1.0], [1.0, -lam[i]], W[:, i], zi=[lam[i] * Y[0, i]])[0]
+        x = (V @ Y[-1]).real
+        zp = (Y[:-1] @ (g.CPhi @ V).T).real.reshape(hi - lo, bank.n, N_Z)
+        E = (z[lo:hi, None, :] - zp) * g.inv_sd
+        out[lo:hi] = np.sqrt(np.sum(E * E, axis=2))
+    out[~running] = 0.0
+    return out
+
+
+def _wall(cmd: list[str]) -> float:
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    t0 = time.perf_counter()
+    p = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=REPO)
+    dt = time.perf_counter() - t0
+    if p.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed ({p.returncode}): {p.stderr.strip()}")
+    return dt
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=600.0, help="simulated seconds in the bag")
+    ap.add_argument("--rate", type=float, default=200.0, help="IMU rate [Hz]")
+    ap.add_argument("--sim", type=float, default=40.0, help="seconds of lockstep simulation, repeated")
+    ap.add_argument("--repeat", type=int, default=3, help="whole-process runs")
+    ap.add_argument("--dir", help="work directory (default: a temporary one)")
+    args = ap.parse_args()
+
+    work = Path(args.dir or tempfile.mkdtemp(prefix="bench_analyze_"))
+    bag = work / "bench_bag"
+    out = work / "bench_bag_analysis"
+    t0 = time.perf_counter()
+    rows = _rows(args.sim, args.duration, args.rate)
+    write_sample_bag(bag, rows, rate=args.rate, extra_topics=True, force=True)
+    short = work / "bench_bag_short"  # a fifth of the duration, for the fixed + per-second fit
+    short_duration = args.duration / 5
+    write_sample_bag(short, rows[:int(round(short_duration * args.rate))], rate=args.rate, extra_topics=True,
+                     force=True)
+    size = sum(f.stat().st_size for f in bag.glob("*.mcap"))
+    from wheelrail_monitor.bag import BagReader
+
+    with BagReader(bag) as r:
+        n_msgs = r.message_count
+    print(f"bag: {bag} ({args.duration:g} s at {args.rate:g} Hz, {n_msgs} messages, {size / 2**20:.1f} MiB), "
+          f"written in {time.perf_counter() - t0:.1f} s")
+
+    # 1. whole process
+    py = sys.executable
+    cmd = [py, "-m", "wheelrail_monitor", "analyze", str(bag), "--out", str(out), "--force"]
+    walls = [_wall(cmd) for _ in range(args.repeat)]
+    best, med = min(walls), statistics.median(walls)
+    print(f"\nwhole process: {' '.join(cmd[1:])}")
+    print(f"  wall {', '.join(f'{w:.3f}' for w in walls)} s -> best {best:.3f} s, median {med:.3f} s")
+    print(f"  simulated seconds per wall second: {args.duration / best:.0f}x (best), "
+          f"{args.duration / med:.0f}x (median); target >= 1000x")
+    cmd_s = [py, "-m", "wheelrail_monitor", "analyze", str(short), "--out", str(work / "short_out"), "--force"]
+    best_s = min(_wall(cmd_s) for _ in range(args.repeat))
+    slope = (best - best_s) / (args.duration - short_duration)
+    fixed = best - slope * args.duration
+    print(f"  same for {short_duration:g} s: best {best_s:.3f} s ({short_duration / best_s:.0f}x)")
+    print(f"  fit: wall = {fixed:.3f} s + {slope * 1e3:.3f} ms per simulated second -> "
+          + (f"1000x from bags of {fixed / (1e-3 - slope):.0f} s on" if slope < 1e-3 else
+             "never 1000x (more than 1 ms per simulated second)"))
+
+    # 2. where the time goes
+    start_py = min(_wall([py, "-c", "pass"]) for _ in range(3))
+    imports = min(_wall([py, "-c", "import numpy, mcap.reader, zstandard, matplotlib; matplotlib.use('Agg'); "
+                         "import matplotlib.pyplot; import wheelrail_monitor.analyze, wheelrail_monitor.pipeline"])
+                  for _ in range(3))
+    runs = [analyze(bag, out, force=True, stream=open(os.devnull, "w")) for _ in range(args.repeat + 1)][1:]
+    res = runs[0]
+    tm = {k: min(r.timings[k] for r in runs) for k in res.timings}  # best of the warm runs
+    a = res.arrays
+    n = len(a.t)
+
+    from wheelrail_monitor.fis import FuzzyEngine, load_fis
+    from wheelrail_monitor.kalman import KalmanBank
+    from wheelrail_monitor.pipeline import RESIDUAL_INPUTS
+    from wheelrail_monitor.window import normalise, windowed_rms
+
+    cfg = EstimatorConfig()
+    params = load_params()
+    imu = ImuModel(rate=a.rate)
+    n_w, _, dec = cfg.samples(a.rate)
+    t_design = _best(lambda: KalmanBank(params, imu, config=cfg.bank).run_batch(a.yaw_rate[:1], a.lat_acc[:1],
+                                                                               a.speed[:1]), args.repeat)
+    bank = KalmanBank(params, imu, config=cfg.bank)
+    bank.run_batch(a.yaw_rate, a.lat_acc, a.speed)  # designs every speed cell once (cached)
+    t_kalman = _best(lambda: bank.run_batch(a.yaw_rate, a.lat_acc, a.speed), args.repeat)
+    E = bank.run_batch(a.yaw_rate, a.lat_acc, a.speed)
+    t_rms = _best(lambda: windowed_rms(E, n_w), args.repeat)
+    r = normalise(windowed_rms(E, n_w)[dec - 1::dec])
+    inputs = {k: r[:, i] for i, k in enumerate(RESIDUAL_INPUTS)}
+    inputs["torque"] = res.torque_ratio
+    t_loadfis = _best(load_fis, args.repeat)
+    engine = FuzzyEngine(load_fis())
+    t_fis = _best(lambda: engine.evaluate_batch(inputs), args.repeat)
+
+    # reading: the library iterator + rclpy deserialisation, for comparison
+    wanted = ["/wheelset/imu", "/vehicle/speed", "/traction/torque", "/traction/torque_cmd",
+              "/wheelset/true_adhesion"]
+    with BagReader(bag) as rd:
+        c5 = time.perf_counter()
+        raw = [m for m in rd.messages(wanted)]
+        c6 = time.perf_counter()
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import Imu
+
+    imu_raw = [m.data for m in raw if m.topic == TOPIC_IMU][:20000]
+    c7 = time.perf_counter()
+    for d in imu_raw:
+        deserialize_message(d, Imu)
+    c8 = time.perf_counter()
+    n_raw = len(raw)
+    del raw
+
+    def line(name: str, sec: float, note: str = "") -> None:
+        print(f"  {name:44s} {sec * 1e3:9.1f} ms  {args.duration / sec if sec > 0 else float('inf'):9.0f}x  {note}")
+
+    print(f"\nwhere the time goes ({n} IMU samples, {len(res.t)} estimates; x = simulated s per wall s):")
+    line("python start-up (python -c pass)", start_py)
+    line("start-up + imports (numpy, mcap, mpl, pkg)", imports)
+    line("read: load_bag_arrays (fast path)", tm["read"], f"{tm['read'] / n_msgs * 1e9:.0f} ns/message in bag")
+    line("estimate: estimate_batch (all runs)", tm["estimate"], f"{tm['estimate'] / n * 1e6:.2f} us/IMU sample")
+    line("  of which filter design (new KalmanBank)", t_design, "per speed cell met")
+    line("  of which KalmanBank.run_batch (cached)", t_kalman, f"{t_kalman / n * 1e6:.2f} us/IMU sample")
+    line("  of which windowed_rms", t_rms)
+    line("  of which load_fis (YAML)", t_loadfis)
+    line("  of which FuzzyEngine.evaluate_batch", t_fis, f"{t_fis / len(r) * 1e6:.1f} us/estimate")
+    line("csv", tm["csv"])
+    line("plot (matplotlib Agg, PNG)", tm["plot"])
+    print("reading alternatives, for comparison:")
+    line("mcap iterator, wanted topics (BagReader)", c6 - c5, f"{n_raw} messages, "
+         f"{(c6 - c5) / n_raw * 1e6:.1f} us/message")
+    line(f"deserialize_message(Imu) x {len(imu_raw)}", c8 - c7, f"{(c8 - c7) / len(imu_raw) * 1e6:.1f} us each")
+    E2 = modal_run_batch(bank, a.yaw_rate, a.lat_acc, a.speed)
+    t_modal = _best(lambda: modal_run_batch(bank, a.yaw_rate, a.lat_acc, a.speed), args.repeat)
+    rel = float(np.max(np.abs(E2 - E)) / np.max(np.abs(E)))
+    print("what would fix the estimator (proposal for kalman.py, not used by analyze):")
+    line("modal run_batch (lfilter per mode)", t_modal, f"{t_modal / n * 1e6:.2f} us/IMU sample, "
+         f"max |dE|/max|E| = {rel:.1e}, {t_kalman / t_modal:.1f}x faster")
+    in_proc = sum(tm.values())
+    print(f"in-process total {in_proc:.3f} s; whole process best {best:.3f} s "
+          f"(the rest, {best - in_proc:.3f} s, is start-up, imports and exit)")
+
+
+if __name__ == "__main__":
+    main()
