@@ -8,7 +8,8 @@ loop on a three-condition scenario, then times, on the same data and in the same
 * :meth:`Estimator.push` sample by sample (what the ROS graph reproduces).
 
 Figures are simulated seconds per wall second (best of ``--repeat`` runs). Target for the
-batch path: >= 1000x real time.
+batch path: >= 1000x real time. The matrices are small (5-20 rows): on a busy machine run it
+with ``OPENBLAS_NUM_THREADS=1`` as well, since multi-threaded BLAS then costs more than it gains.
 
     .venv/bin/python bench/bench_pipeline.py [--duration 120] [--rate 200] [--repeat 3] [--profile]
 """
@@ -18,6 +19,7 @@ from __future__ import annotations
 import argparse
 import cProfile
 import io
+import os
 import pstats
 import time
 from collections.abc import Callable
@@ -74,6 +76,8 @@ def main(argv: list[str] | None = None) -> int:
     cfg = EstimatorConfig()
     t0 = time.perf_counter()
     d = simulate(p, imu, a.duration)
+    print(f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', '(unset)')}, {os.cpu_count()} CPUs, "
+          f"load average {os.getloadavg()[0]:.2f}")
     print(f"simulated {a.duration:g} s at {a.rate:g} Hz ({len(d)} samples) in {time.perf_counter() - t0:.1f} s "
           f"(not part of the figures)")
     t, yaw, lat, v, tq = d.T
@@ -82,17 +86,23 @@ def main(argv: list[str] | None = None) -> int:
     def batch() -> object:
         return estimate_batch(p, imu, t, yaw, lat, v, tq, fis=fis, config=cfg)
 
-    batch()  # warm-up: gain schedule design (expm + DARE per speed cell) is paid once per bank
+    batch()  # warm-up (imports, caches of numpy/scipy)
     # estimate_batch builds a fresh KalmanBank per call, so the timed figure includes the design
-    # of the speed cells visited; the stages below separate it out.
+    # of every speed cell visited; the stages below separate it out.
     tb = best_of(batch, a.repeat)
     print(f"estimate_batch            : {a.duration / tb:9.0f} x real time ({1e3 * tb:7.1f} ms for "
           f"{a.duration:g} s; target >= 1000x)")
 
     # Stages, on a warm bank (gains cached) so that design time is shown separately.
     bank = KalmanBank(p, imu, config=cfg.bank)
-    t_design = best_of(lambda: KalmanBank(p, imu, config=cfg.bank).run_batch(yaw[:1], lat[:1], v[:1]), 1)
-    cells = len(np.unique(np.round(np.maximum(v, cfg.bank.speed_min) / cfg.bank.speed_step)))
+    grid = np.unique(np.round(np.maximum(v, cfg.bank.speed_min) / cfg.bank.speed_step)) * cfg.bank.speed_step
+    cells = len(grid)
+
+    def design() -> object:
+        fresh = KalmanBank(p, imu, config=cfg.bank)
+        return [fresh.gains(float(g)) for g in grid]
+
+    t_design = best_of(design, a.repeat)
     bank.run_batch(yaw, lat, v)
     t_kal = best_of(lambda: bank.run_batch(yaw, lat, v), a.repeat)
     E = bank.run_batch(yaw, lat, v)
@@ -111,7 +121,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  KalmanBank.run_batch    : {1e3 * t_kal:7.1f} ms  ({a.duration / t_kal:9.0f} x)")
     print(f"  window + normalise      : {1e3 * t_win:7.1f} ms  ({a.duration / t_win:9.0f} x)")
     print(f"  FIS evaluate_batch      : {1e3 * t_fis:7.1f} ms  ({a.duration / t_fis:9.0f} x, {len(r)} estimates)")
-    print(f"  gain design, first cell : {1e3 * t_design:7.1f} ms  ({cells} speed cells visited in this run)")
+    print(f"  gain design (fresh bank): {1e3 * t_design:7.1f} ms  ({cells} speed cells of {cfg.bank.speed_step:g} m/s "
+          f"visited; expm + DARE x {bank.n} filters each, paid on every estimate_batch call)")
 
     def lockstep() -> object:
         est = Estimator(p, imu, fis=fis, config=cfg)
