@@ -47,6 +47,7 @@ from wheelrail_monitor.params import load_params
 __all__ = ["FisEstimatorNode", "main"]
 
 _NAME = "wheelrail_monitor: adhesion"
+_MAX_TORQUES = 200_000
 
 
 class FisEstimatorNode(GraphNode):
@@ -112,8 +113,7 @@ class FisEstimatorNode(GraphNode):
             return  # out of order, or a repeated answer to the same sample: ignore
         self._torques.append((t, ratio))
         self._t_torque = t
-        horizon = t - self.torque_window - 5.0 / self.rate - 1.0
-        while self._torques and self._torques[0][0] < horizon:
+        if len(self._torques) > _MAX_TORQUES:  # no residual input for a long time: bound the memory
             self._torques.popleft()
         self._process()
 
@@ -150,6 +150,11 @@ class FisEstimatorNode(GraphNode):
                 return
             self._pending.popleft()
             self._estimate(t, r, full, self._torque_for(t))
+            # Forget torques older than any window still to come (the torque stream may run
+            # well ahead of the residuals: prune by residual time, never by torque time).
+            horizon = t - self.torque_window - 2.0 / self.rate
+            while len(self._torques) > 1 and self._torques[1][0] < horizon:
+                self._torques.popleft()
 
     def _estimate(self, t: float, r: list[float], full: bool, torque: float) -> None:
         if not full:

@@ -19,7 +19,10 @@ Service ``~/start`` (``std_srvs/Trigger``): with ``wait_for_start`` the scenario
 only when it is called (the entry script calls it once the whole graph is connected), or
 after ``graph_timeout``.
 
-Subscribes ``/traction/torque_cmd`` (``std_msgs/Float64``) [N m].
+Subscribes ``/traction/torque`` (``geometry_msgs/WrenchStamped``, ``wrench.torque.y`` [N m],
+stamped with the request it answers: what ``traction_pi`` sends) and ``/traction/torque_cmd``
+(``std_msgs/Float64`` [N m]), the latter used only while nobody publishes the stamped topic
+(a controller of the user's).
 
 Pacing and determinism: simulated time advances ``speedup`` times faster than the wall clock
 (``speedup = 0``: as fast as the graph allows). At every control instant the node publishes the
@@ -36,7 +39,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from geometry_msgs.msg import TwistStamped
+from geometry_msgs.msg import TwistStamped, WrenchStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Float64
@@ -105,6 +108,8 @@ class WheelsetSimNode(GraphNode):
         self.pub_truth = self.create_publisher(Float64, "/wheelset/true_adhesion", QOS["output"])
         self.pub_clock = self.create_publisher(Clock, "/clock", 10)
         self.sub_torque = self.create_subscription(Float64, "/traction/torque_cmd", self._on_torque, QOS["control"])
+        self.sub_torque_stamped = self.create_subscription(WrenchStamped, "/traction/torque", self._on_torque_stamped,
+                                                           QOS["control"])
         self.srv_start = self.create_service(Trigger, "~/start", self._on_start)
         self._start_requested = not cfg.wait_for_start
 
@@ -126,6 +131,7 @@ class WheelsetSimNode(GraphNode):
         self._await_since = 0.0
         self._timeouts = 0
         self._sent_at = 0.0
+        self._request_ns = -1
         self.resends = 0
         self._started = False
         self._clock_sent = False
@@ -178,10 +184,24 @@ class WheelsetSimNode(GraphNode):
 
     # -- callbacks --------------------------------------------------------------------------
     def _on_torque(self, msg: Float64) -> None:
-        x = msg.data
+        """Unstamped command (a controller of the user's): taken as the answer to the last request."""
+        if self._stamped_controller():
+            return
+        self._apply_torque(msg.data, None)
+
+    def _on_torque_stamped(self, msg: WrenchStamped) -> None:
+        """Stamped answer (traction_pi): only the answer to the current request counts."""
+        self._apply_torque(msg.wrench.torque.y, msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+
+    def _stamped_controller(self) -> bool:
+        return self.count_publishers(self.sub_torque_stamped.topic_name) > 0
+
+    def _apply_torque(self, x: float, stamp_ns: int | None) -> None:
         if not math.isfinite(x):
             self.get_logger().warning(f"ignoring non-finite torque command {x!r}")
             return
+        if stamp_ns is not None and stamp_ns != self._request_ns:
+            return  # a late or repeated answer to an earlier request
         self.torque = min(max(x, -self.cfg.params.max_torque), self.cfg.params.max_torque)
         self.torques_received += 1
         self._awaiting = False
@@ -273,6 +293,7 @@ class WheelsetSimNode(GraphNode):
         else:
             t, wR, wL, v = s.t, s.omega_R, s.omega_L, s.speed
         stamp = float_to_stamp(t)
+        self._request_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
         self._joint.header.stamp = stamp
         self._joint.velocity = [wR, wL]
         self._speed.header.stamp = stamp
@@ -280,7 +301,7 @@ class WheelsetSimNode(GraphNode):
         self.pub_joint.publish(self._joint)
         self.pub_speed.publish(self._speed)
         self._sent_at = time.monotonic()
-        if self.count_publishers(self.sub_torque.topic_name) > 0:
+        if self.count_publishers(self.sub_torque.topic_name) > 0 or self._stamped_controller():
             self._awaiting = True
             self._await_since = self._sent_at
 

@@ -1,0 +1,127 @@
+"""Whole-graph tests: real processes started through the entry script, real DDS, real bags."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from wheelrail_monitor.bag import BagReader
+from wheelrail_monitor.params import load_params
+from wheelrail_monitor.pipeline import run_lockstep
+from wheelrail_monitor.scenario import load_scenario
+
+pytestmark = pytest.mark.graph
+
+SCENARIO = {"duration": 8.0, "speed": 30.0, "seed": 11,
+            "segments": [{"start": 0.0, "curve": "C_A"}, {"start": 4.0, "curve": "C_H"}]}
+
+
+def domain_processes(domain: int) -> list[int]:
+    """PIDs of live processes whose environment has this ROS_DOMAIN_ID (our graph's children)."""
+    needle = f"ROS_DOMAIN_ID={domain}".encode() + b"\0"
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit() or int(d.name) == os.getpid():
+            continue
+        try:
+            env = (d / "environ").read_bytes()
+            state = (d / "stat").read_text().split(")")[-1].split()[0]
+        except OSError:
+            continue
+        if needle in env and state != "Z":
+            out.append(int(d.name))
+    return out
+
+
+def files(tmp_path: Path) -> tuple[Path, Path]:
+    sc = tmp_path / "two_curves.yaml"
+    sc.write_text(yaml.safe_dump(SCENARIO))
+    params = tmp_path / "test_params.yaml"
+    # A generous torque-reply timeout: on a loaded CI machine a late reply must not change the run.
+    params.write_text(yaml.safe_dump({"wheelset_sim": {"ros__parameters": {"torque_timeout": 5.0}}}))
+    return sc, params
+
+
+def run(args: list[str], timeout: float = 120.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "wheelrail_monitor", "run", *args], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def estimates(bag: Path) -> np.ndarray:
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import Float64
+
+    return np.array([deserialize_message(m.data, Float64).data for m in BagReader(bag).messages(["/adhesion/estimate"])])
+
+
+def lockstep_estimates(scenario: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(times, values) of the valid estimates of the ROS-free lockstep run of the scenario."""
+    r = run_lockstep(load_params(), load_scenario(scenario))
+    return r.t[r.valid], r.adhesion[r.valid]
+
+
+def test_graph_of_processes_reaches_the_truth_on_two_curves_and_equals_lockstep(tmp_path: Path, ros_domain: int) -> None:
+    sc, params = files(tmp_path)
+    bag = tmp_path / "run"
+    p = run(["--scenario", str(sc), "--params", str(params), "--speedup", "4", "--record", str(bag)])
+    assert p.returncode == 0, p.stderr[-3000:]
+    # live view: one line per simulated second, then the summary per segment
+    lines = [ln for ln in p.stdout.splitlines() if ln.strip()[:1].isdigit()]
+    assert any(ln.split()[0] == "8.0" for ln in lines)
+    summary = p.stdout.split("summary per rail condition")[1]
+    rows = [ln.split() for ln in summary.splitlines() if "C_" in ln]
+    assert [r[1] for r in rows] == ["C_A", "C_H"]
+    assert all(float(r[3]) <= 2.5 for r in rows)
+    # the estimate reaches the truth on both curves
+    est = estimates(bag)
+    t, ref = lockstep_estimates(sc)
+    assert len(est) == len(ref)
+    assert np.all(np.abs(est[(t > 2.5) & (t < 4.0)] - 0.40) < 0.02)
+    assert np.all(np.abs(est[t > 6.5] - 0.03) < 0.02)
+    # the same numbers as the ROS-free lockstep pipeline: same equations on the same inputs, the
+    # torque sequence is the same because the simulator waits for every reply (torque_timeout),
+    # and the nodes work from stamps only; what is left is floating-point round-off.
+    assert np.max(np.abs(est - ref)) < 1e-9
+    assert (tmp_path / "run.png").stat().st_size > 1000
+    assert domain_processes(ros_domain) == []
+
+
+def test_single_process_run_is_deterministic(tmp_path: Path, ros_domain: int) -> None:
+    sc, params = files(tmp_path)
+    out = []
+    for i in range(2):
+        p = run(["--scenario", str(sc), "--params", str(params), "--speedup", "8", "--single-process", "--quiet",
+                 "--record", str(tmp_path / f"sp{i}")])
+        assert p.returncode == 0, p.stderr[-3000:]
+        out.append(estimates(tmp_path / f"sp{i}"))
+    assert len(out[0]) > 100 and np.array_equal(out[0], out[1])
+    assert np.max(np.abs(out[0] - lockstep_estimates(sc)[1])) < 1e-9
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_stops_every_process(tmp_path: Path, ros_domain: int, sig: signal.Signals) -> None:
+    proc = subprocess.Popen([sys.executable, "-m", "wheelrail_monitor", "run", "--curve", "C_B", "--duration", "60",
+                             "--record", str(tmp_path / "bag")], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    assert proc.stdout is not None
+    t0 = time.monotonic()
+    for line in proc.stdout:  # wait until the scenario clock runs
+        if line.strip().startswith("1.0"):
+            break
+        assert time.monotonic() - t0 < 60, "the graph did not start"
+    assert len(domain_processes(ros_domain)) >= 6  # five nodes and the recorder
+    proc.send_signal(sig)
+    t1 = time.monotonic()
+    proc.communicate(timeout=15)
+    assert time.monotonic() - t1 < 5.0
+    assert domain_processes(ros_domain) == []
+    # the recorder was stopped cleanly: a complete, indexed bag
+    assert BagReader(tmp_path / "bag").complete

@@ -1,0 +1,223 @@
+"""In-process node tests: each node on a private rclpy Context, fed and read by a test node."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+rclpy = pytest.importorskip("rclpy")
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from geometry_msgs.msg import TwistStamped, WrenchStamped  # noqa: E402
+from rclpy.context import Context  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.signals import SignalHandlerOptions  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
+from sensor_msgs.msg import Imu, JointState  # noqa: E402
+from std_msgs.msg import Float64, Float64MultiArray  # noqa: E402
+
+from wheelrail_monitor.control import TractionController  # noqa: E402
+from wheelrail_monitor.errors import ConfigError  # noqa: E402
+from wheelrail_monitor.fis import FuzzyEngine, load_fis  # noqa: E402
+from wheelrail_monitor.imu import ImuModel  # noqa: E402
+from wheelrail_monitor.kalman import KalmanBank  # noqa: E402
+from wheelrail_monitor.nodes.common import QOS, STALE, float_to_stamp  # noqa: E402
+from wheelrail_monitor.nodes.fis_node import FisEstimatorNode  # noqa: E402
+from wheelrail_monitor.nodes.kalman_node import KalmanBankNode  # noqa: E402
+from wheelrail_monitor.nodes.sim_node import WheelsetSimNode  # noqa: E402
+from wheelrail_monitor.nodes.traction_node import TractionPiNode  # noqa: E402
+from wheelrail_monitor.params import load_params  # noqa: E402
+
+pytestmark = pytest.mark.ros
+
+
+class Rig:
+    """A private context with an executor, the node under test and a test node."""
+
+    def __init__(self, domain: int, params: list[str] | None = None) -> None:
+        self.ctx = Context()
+        args = ["test", "--ros-args", *sum((["-p", p] for p in (params or [])), [])]
+        rclpy.init(args=args, context=self.ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.tester = rclpy.create_node("tester", context=self.ctx)
+        self.ex.add_node(self.tester)
+        self.nodes: list[Any] = []
+
+    def add(self, node: Any) -> Any:
+        self.nodes.append(node)
+        self.ex.add_node(node)
+        return node
+
+    def spin_until(self, cond: Callable[[], bool], timeout: float = 10.0) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            self.ex.spin_once(timeout_sec=0.01)
+            if cond():
+                return True
+        return False
+
+    def close(self) -> None:
+        for n in self.nodes:
+            self.ex.remove_node(n)
+            n.destroy_node()
+        self.ex.remove_node(self.tester)
+        self.tester.destroy_node()
+        self.ex.shutdown(timeout_sec=1.0)
+        rclpy.try_shutdown(context=self.ctx)
+
+
+@pytest.fixture
+def rig(ros_domain: int) -> Iterator[Callable[..., Rig]]:
+    made: list[Rig] = []
+
+    def make(params: list[str] | None = None) -> Rig:
+        r = Rig(ros_domain, params)
+        made.append(r)
+        return r
+
+    yield make
+    for r in made:
+        r.close()
+
+
+def imu_msg(t: float, yaw: float, acc: float, frame: str = "wheelset_imu") -> Imu:
+    m = Imu()
+    m.header.stamp = float_to_stamp(t)
+    m.header.frame_id = frame
+    m.angular_velocity.z = yaw
+    m.linear_acceleration.y = acc
+    return m
+
+
+def speed_msg(t: float, v: float) -> TwistStamped:
+    m = TwistStamped()
+    m.header.stamp = float_to_stamp(t)
+    m.twist.linear.x = v
+    return m
+
+
+def test_kalman_node_matches_the_core_and_rejects_bad_samples(rig: Callable[..., Rig]) -> None:
+    r = rig(["decimation:=5"])
+    node = r.add(KalmanBankNode(context=r.ctx))
+    rows: list[float] = []
+    r.tester.create_subscription(Float64MultiArray, "/estimator/residuals", lambda m: rows.extend(m.data),
+                                 QOS["internal"])
+    pub_imu = r.tester.create_publisher(Imu, "/wheelset/imu", QOS["imu"])
+    pub_v = r.tester.create_publisher(TwistStamped, "/vehicle/speed", QOS["control"])
+    assert r.spin_until(lambda: pub_imu.get_subscription_count() > 0 and pub_v.get_subscription_count() > 0)
+    rng = np.random.default_rng(3)
+    n = 60
+    yaw, acc = rng.normal(0, 3e-3, n), rng.normal(0, 2e-2, n)
+    bad = {10: (math.nan, 0.0), 20: (0.0, math.inf), 30: (5.0, 0.0)}  # NaN, Inf, absurd yaw rate
+    for k in range(n):
+        t = (k + 1) * 0.005
+        pub_v.publish(speed_msg(t, 30.0))
+        y, a = bad.get(k, (yaw[k], acc[k]))
+        pub_imu.publish(imu_msg(t, y, a))
+        if k == 40:
+            pub_imu.publish(imu_msg(t, yaw[k], acc[k]))  # duplicate stamp
+        time.sleep(0.001)
+    n_good = n - len(bad)
+    full = n_good // 5 * 5  # only whole batches of `decimation` samples are published
+    assert r.spin_until(lambda: len(rows) >= 5 * full)
+    assert node.accepted == n_good
+    got = np.array(rows).reshape(-1, 5)
+    bank = KalmanBank(load_params(), ImuModel(rate=200.0))
+    good = [k for k in range(n) if k not in bad][:full]
+    expect = np.array([bank.update(yaw[k], acc[k], 30.0).copy() for k in good])
+    assert_allclose(got[:, 0], [(k + 1) * 0.005 for k in good])
+    assert_allclose(got[:, 1:], expect, rtol=1e-12)
+    assert sum(node.rejected.values()) == 4
+    assert node.rejected["imu: stamp not increasing (duplicate or out of order)"] == 1
+
+
+def test_traction_node_is_the_core_controller(rig: Callable[..., Rig]) -> None:
+    r = rig()
+    r.add(TractionPiNode(context=r.ctx))
+    torques: list[tuple[float, float]] = []
+    r.tester.create_subscription(WrenchStamped, "/traction/torque",
+                                 lambda m: torques.append((m.header.stamp.nanosec, m.wrench.torque.y)), QOS["control"])
+    pj = r.tester.create_publisher(JointState, "/wheelset/joint_states", QOS["control"])
+    pv = r.tester.create_publisher(TwistStamped, "/vehicle/speed", QOS["control"])
+    assert r.spin_until(lambda: pj.get_subscription_count() > 0 and pv.get_subscription_count() > 0)
+    ctl = TractionController(load_params())
+    expect = []
+    for k in range(20):
+        t = 0.005 * k
+        w = 30.0 / 0.46 * (1.0 + 0.001 * k)
+        js = JointState()
+        js.header.stamp = float_to_stamp(t)
+        js.name = ["wheel_left", "wheel_right"]  # order does not matter, names do
+        js.velocity = [w, w]
+        pv.publish(speed_msg(t, 30.0))
+        pj.publish(js)
+        expect.append(ctl.update(t, w, w, 30.0))
+        r.spin_until(lambda: len(torques) > k, timeout=2.0)
+    assert [x[1] for x in torques] == pytest.approx(expect, rel=1e-12, abs=1e-9)
+
+
+def test_fis_node_estimates_and_reports_stale(rig: Callable[..., Rig]) -> None:
+    r = rig(["stale_timeout:=0.3"])
+    r.add(FisEstimatorNode(context=r.ctx))
+    est: list[float] = []
+    levels: list[int] = []
+    r.tester.create_subscription(Float64, "/adhesion/estimate", lambda m: est.append(m.data), QOS["output"])
+    r.tester.create_subscription(DiagnosticArray, "/diagnostics",
+                                 lambda m: levels.extend(int.from_bytes(s.level, "little") for s in m.status),
+                                 QOS["diagnostics"])
+    prms = r.tester.create_publisher(Float64MultiArray, "/estimator/residual_rms", QOS["internal"])
+    ptq = r.tester.create_publisher(WrenchStamped, "/traction/torque", QOS["control"])
+    assert r.spin_until(lambda: prms.get_subscription_count() > 0 and ptq.get_subscription_count() > 0)
+    p = load_params()
+    mu = 0.10
+    for k in range(200):  # one second of torque answers at 200 Hz
+        w = WrenchStamped()
+        w.header.stamp = float_to_stamp(0.005 * k)
+        w.wrench.torque.y = mu * p.axle_load * p.r0
+        ptq.publish(w)
+    res = [0.72, 0.30, 0.25, 0.56]
+    time.sleep(0.1)
+    r.spin_until(lambda: False, timeout=0.3)
+    prms.publish(Float64MultiArray(data=[1.0, *res, 1.0]))
+    assert r.spin_until(lambda: len(est) == 1)
+    engine = FuzzyEngine(load_fis())
+    assert est[0] == pytest.approx(engine.estimate(r1=res[0], r2=res[1], r3=res[2], r4=res[3], torque=mu), abs=1e-12)
+    # nothing more arrives: STALE within the timeout (plus the 0.1 s watchdog)
+    assert r.spin_until(lambda: STALE in levels, timeout=2.0)
+
+
+def test_sim_node_publishes_rep145_imu_and_clock(rig: Callable[..., Rig]) -> None:
+    r = rig(["curve:=C_C", "duration:=0.5", "speedup:=5.0"])
+    sim = r.add(WheelsetSimNode(context=r.ctx))
+    imus: list[Imu] = []
+    clocks: list[float] = []
+    r.tester.create_subscription(Imu, "/wheelset/imu", imus.append, QOS["imu"])
+    r.tester.create_subscription(Clock, "/clock", lambda m: clocks.append(m.clock.sec + 1e-9 * m.clock.nanosec), 10)
+    assert r.spin_until(lambda: sim.finished, timeout=20.0)
+    r.spin_until(lambda: len(imus) >= 100 and max(clocks, default=0.0) >= 0.5 - 1e-9, timeout=2.0)
+    assert len(imus) == 100  # 0.5 s at 200 Hz, none lost
+    m = imus[0]
+    assert m.header.frame_id == "wheelset_imu" and m.orientation_covariance[0] == -1.0
+    imu = ImuModel(rate=200.0)
+    assert m.angular_velocity_covariance[8] == pytest.approx(imu.gyro_sigma ** 2)
+    assert m.linear_acceleration_covariance[4] == pytest.approx(imu.accel_sigma ** 2)
+    stamps = [x.header.stamp.sec + 1e-9 * x.header.stamp.nanosec for x in imus]
+    assert_allclose(np.diff(stamps), 0.005, atol=1e-9)
+    assert clocks and max(clocks) == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize(("params", "needle"), [
+    (["rate:=5000.0"], "parameter 'rate'"),
+    (["curve:=C_Q"], "unknown curve 'C_Q'"),
+    (["control_rate:=150.0"], "'control_rate' = 150 Hz must divide"),
+])
+def test_sim_node_bad_parameters_name_the_parameter(rig: Callable[..., Rig], params: list[str], needle: str) -> None:
+    r = rig(params)
+    with pytest.raises(ConfigError) as exc:
+        WheelsetSimNode(context=r.ctx)
+    assert needle in str(exc.value)
