@@ -194,6 +194,25 @@ def test_without_speed_uses_30_m_s(lockstep: tuple[LockstepResult, list[tuple[fl
     assert_allclose(r.estimate, b.adhesion, rtol=0, atol=ATOL, equal_nan=True)
 
 
+@pytest.mark.parametrize("ceil,tol", [(True, 0.0), (False, 0.05)])
+def test_truth_by_log_time_in_bursts(lockstep: tuple[LockstepResult, list[tuple[float, ...]]], tmp_path: Path,
+                                     ceil: bool, tol: float) -> None:
+    """Log times on a 100 ms grid, as a recorder on simulated time takes bursts: each truth message is
+    put at the latest IMU stamp recorded by its log time, bursts spread back at the truth period.
+    Taken after publication (ceil) that is exact; stamped with a lagging clock (floor) within 50 ms."""
+    res, rows = lockstep
+    d = write_sample_bag(tmp_path / "burst", rows, rate=RATE, log_quantum_ns=100_000_000, log_ceil=ceil)
+    r = analyze(d, tmp_path / "o", stream=open(os.devnull, "w"))
+    assert_allclose(r.estimate, res.adhesion, rtol=0, atol=ATOL, equal_nan=True)  # stamped inputs unaffected
+    assert [s.curve for s in r.segments] == ["C_A", "C_C"]
+    assert abs(r.segments[1].start - 7.0) <= tol + 1e-9
+    assert r.truth is not None
+    wrong = r.t[r.truth != res.truth]
+    assert np.all(np.abs(wrong - 7.0) <= tol + 1e-9)
+    if ceil:
+        assert len(wrong) == 0
+
+
 @pytest.mark.parametrize("offset_ns", [0, 1_765_000_000_123_456_789])
 def test_torque_cmd_by_log_time(lockstep: tuple[LockstepResult, list[tuple[float, ...]]], tmp_path: Path,
                                 offset_ns: int) -> None:
@@ -239,15 +258,20 @@ def test_fast_reader_equals_deserialised(tmp_path: Path, frame_id: str, compress
 def test_bad_imu_samples_dropped_and_gap_restarts(tmp_path: Path) -> None:
     rows = _random_rows(1000, RATE, seed=5)
     rows[100] = (rows[100][0], float("nan"), *rows[100][2:])
-    rows[200] = (rows[199][0], *rows[200][1:])            # duplicate stamp
-    rows[300] = (rows[250][0], *rows[300][1:])            # out of order
-    rows[400] = (rows[400][0], 5.0, *rows[400][2:])       # beyond MAX_YAW_RATE
+    rows[200] = (rows[199][0], *rows[200][1:])            # duplicate stamp: dropped
+    rows[300] = (rows[250][0], *rows[300][1:])            # duplicate of an earlier stamp: dropped
+    rows[400] = (rows[400][0], 5.0, *rows[400][2:])       # beyond MAX_YAW_RATE: dropped
+    rows[500], rows[501] = rows[501], rows[500]           # recorded out of order: both used, in stamp order
     gap = [(r[0] + 0.5, *r[1:]) for r in rows[600:]]      # 0.5 s gap
     rows = rows[:600] + gap
-    d = write_sample_bag(tmp_path / "bad", rows, rate=RATE)
+    # Log times on a 20 ms grid (as on simulated time): the swapped pair keeps its recorded order.
+    d = write_sample_bag(tmp_path / "bad", rows, rate=RATE, log_quantum_ns=20_000_000)
     a = load_bag_arrays(d)
-    assert a.dropped == {"non-finite": 1, "out of range": 1, "not after previous": 2}
+    assert a.dropped == {"non-finite": 1, "out of range": 1, "duplicate stamp": 2}
     assert np.all(np.diff(a.t) > 0) and len(a.t) == 996
+    assert "1 IMU sample(s) recorded out of stamp order: used in stamp order" in a.notes
+    k = int(np.searchsorted(a.t, rows[501][0]))
+    assert a.yaw_rate[k] == rows[501][1] and a.yaw_rate[k + 1] == rows[500][1]
     r = analyze(d, tmp_path / "o", stream=open(os.devnull, "w"))
     assert "gaps (estimator restarted): 1" in r.summary and "dropped IMU samples" in r.summary
     cut = int(np.searchsorted(a.t, rows[600][0] - 1e-9))

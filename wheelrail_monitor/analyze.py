@@ -484,23 +484,42 @@ def load_bag_arrays(path: str | os.PathLike[str], *, output_rate: float = 20.0,
     vals = imu.values
     finite = np.all(np.isfinite(vals), axis=1)
     in_range = finite & (np.abs(vals[:, 0]) <= MAX_YAW_RATE) & (np.abs(vals[:, 1]) <= MAX_LAT_ACC)
-    keep = in_range.copy()
-    # Stamps must increase: keep a sample only if it is after every accepted one before it.
+    # Offline every sample can be used in stamp order: sort by stamp (stable), drop repeated stamps.
     st = cast(I64, imu.stamp_ns)
-    cand = np.flatnonzero(keep)
-    if len(cand):
-        run_max = np.maximum.accumulate(st[cand])
-        ok = np.ones(len(cand), bool)
-        ok[1:] = st[cand[1:]] > run_max[:-1]
-        keep[cand[~ok]] = False
+    cand = np.flatnonzero(in_range)
+    run_max = np.maximum.accumulate(st[cand]) if len(cand) else st[cand]
+    reordered = int(np.sum(st[cand][1:] < run_max[:-1])) if len(cand) > 1 else 0
+    order = cand[np.argsort(st[cand], kind="stable")]
+    first = np.ones(len(order), bool)
+    first[1:] = st[order][1:] != st[order][:-1]
+    keep_idx = order[first]
     dropped = {"non-finite": int(np.sum(~finite)), "out of range": int(np.sum(finite & ~in_range)),
-               "not after previous": int(np.sum(in_range & ~keep))}
-    t_ns = st[keep]
+               "duplicate stamp": int(np.sum(~first))}
+    t_ns = st[keep_idx]
     if len(t_ns) < 2:
         raise BagError(f"{bag}: only {len(t_ns)} usable {TOPIC_IMU} sample(s)")
     rate = _infer_rate(bag, t_ns, output_rate)
-    offset_ns = int(np.median(imu.log_ns[keep] - t_ns))
+    if reordered:
+        notes.append(f"{reordered} IMU sample(s) recorded out of stamp order: used in stamp order")
+    offset_ns = int(np.median(imu.log_ns[keep_idx] - t_ns))
     half_dt_ns = int(round(0.5e9 / rate))
+    # Log time -> stamp base: the latest IMU stamp the recorder had taken by that log time.
+    imu_log = imu.log_ns[cand]
+
+    def to_stamp(log_ns: I64, period_ns: int | None) -> I64:
+        """Stamp-base times [ns] of messages logged at ``log_ns`` (sorted); see module docstring."""
+        j = np.searchsorted(imu_log, log_ns, side="right") - 1
+        tau = np.where(j >= 0, run_max[np.maximum(j, 0)] if len(run_max) else 0, log_ns - offset_ns)
+        n = len(tau)
+        if n < 2:
+            return tau.astype(np.int64)
+        if period_ns is None:  # a steady topic: its mean period, on the IMU sample grid
+            step = 1e9 / rate
+            period_ns = int(round(max(1.0, round((tau[-1] - tau[0]) / (n - 1) / step)) * step))
+        starts = np.r_[0, np.flatnonzero(np.diff(tau) != 0) + 1]
+        ends = np.r_[starts[1:], n]
+        from_end = np.repeat(ends, ends - starts) - 1 - np.arange(n)
+        return (tau - from_end * period_ns).astype(np.int64)
 
     speed_source = TOPIC_SPEED
     if TOPIC_SPEED in cols and len(cols[TOPIC_SPEED].log_ns):
@@ -538,7 +557,7 @@ def load_bag_arrays(path: str | os.PathLike[str], *, output_rate: float = 20.0,
         torque_source = f"{TOPIC_TORQUE} (stamped; torque answering sample k applied from k+1)"
     elif TOPIC_TORQUE_CMD in cols and len(cols[TOPIC_TORQUE_CMD].log_ns):
         c = cols[TOPIC_TORQUE_CMD]
-        torque = applied(c.log_ns - offset_ns, c.values, t_ns - half_dt_ns + 1)
+        torque = applied(to_stamp(c.log_ns, None), c.values, t_ns - half_dt_ns + 1)
         torque_source = f"{TOPIC_TORQUE_CMD} (unstamped, by log time)"
         notes.append(f"no {TOPIC_TORQUE}: torque from {TOPIC_TORQUE_CMD} aligned by log time")
     else:
@@ -546,21 +565,21 @@ def load_bag_arrays(path: str | os.PathLike[str], *, output_rate: float = 20.0,
         torque_source = "none: 0 N m"
         notes.append(f"WARNING: no {TOPIC_TORQUE} or {TOPIC_TORQUE_CMD} in the bag: torque taken as 0 N m")
 
-    def unstamped(topic: str) -> tuple[F64, F64]:
+    def unstamped(topic: str, period_ns: int | None) -> tuple[F64, F64]:
         if topic not in cols:
             return np.zeros(0), np.zeros(0)
         c = cols[topic]
         ok = np.isfinite(c.values)
-        tt = (c.log_ns[ok] - offset_ns) * 1e-9
+        tt = to_stamp(c.log_ns[ok], period_ns) * 1e-9
         o = np.argsort(tt, kind="stable")
         return tt[o], c.values[ok][o]
 
-    truth_t, truth_v = unstamped(TOPIC_TRUTH)
-    live_t, live_v = unstamped(TOPIC_ESTIMATE)
+    truth_t, truth_v = unstamped(TOPIC_TRUTH, None)
+    live_t, live_v = unstamped(TOPIC_ESTIMATE, int(round(1e9 / output_rate)))
     n_drop = sum(dropped.values())
     if n_drop:
         notes.append("dropped IMU samples: " + ", ".join(f"{v} {k}" for k, v in dropped.items() if v))
-    return BagArrays(path=bag, t=t_ns * 1e-9, yaw_rate=vals[keep, 0].copy(), lat_acc=vals[keep, 1].copy(),
+    return BagArrays(path=bag, t=t_ns * 1e-9, yaw_rate=vals[keep_idx, 0], lat_acc=vals[keep_idx, 1],
                      speed=np.asarray(speed, float), torque=np.asarray(torque, float), rate=rate,
                      log_offset=offset_ns * 1e-9, truth_t=truth_t, truth_v=truth_v, live_t=live_t,
                      live_v=live_v, speed_source=speed_source, torque_source=torque_source,
@@ -773,11 +792,30 @@ def _summary(a: BagArrays, t: F64, est_raw: F64, valid: NDArray[np.bool_], truth
         both = ok & np.isfinite(live)
         if np.any(both):
             d = np.abs(est[both] - live[both])
-            lines.append(f"live {TOPIC_ESTIMATE}: {int(np.sum(np.isfinite(live)))} matched, offline - live: "
-                         f"max |d| {np.max(d):.3g}, mean |d| {np.mean(d):.3g}")
+            lines.append(f"live {TOPIC_ESTIMATE} (unstamped, by log time): {int(np.sum(np.isfinite(live)))} "
+                         f"matched an instant; offline - live: max |d| {np.max(d):.3g}, mean |d| {np.mean(d):.3g}, "
+                         f"equal (|d| < 1e-6) {100.0 * np.mean(d < 1e-6):.1f} %")
+            near = _nearest_value_gap(t, est, a.live_t, a.live_v, 2.5 / output_rate)
+            fin = np.isfinite(near)
+            if np.any(fin):
+                lines.append(f"  allowing +-2 instants of log-time misalignment: max |d| {np.max(near[fin]):.3g}, "
+                             f"equal {100.0 * np.mean(near[fin] < 1e-6):.1f} % of {int(np.sum(fin))}")
         else:
             lines.append(f"live {TOPIC_ESTIMATE}: no message matched an estimate instant")
     return "\n".join(lines)
+
+
+def _nearest_value_gap(t: F64, est: F64, lt: F64, lv: F64, window: float) -> F64:
+    """Per live message: the smallest |offline - live| over valid estimates within ``window`` [s]."""
+    best = np.full(len(lt), np.inf)
+    i = np.searchsorted(t, lt)
+    for off in range(-3, 4):
+        j = np.clip(i + off, 0, len(t) - 1)
+        d = np.abs(est[j] - lv)
+        d[~np.isfinite(d) | (np.abs(t[j] - lt) > window)] = np.inf
+        best = np.minimum(best, d)
+    best[~np.isfinite(best)] = np.nan
+    return best
 
 
 def _write_csv(path: Path, cols: dict[str, NDArray[Any]], *, force: bool) -> None:
@@ -971,13 +1009,19 @@ def cmd_analyze(args: argparse.Namespace) -> int:
 # Writing bags of simulated data (tests, benchmarks, examples)
 # ---------------------------------------------------------------------------------------------
 
+def _quantise(ns: int, q: int, ceil: bool) -> int:
+    if not q:
+        return ns
+    return -(-ns // q) * q if ceil else ns - ns % q
+
+
 def write_sample_bag(directory: str | os.PathLike[str], rows: Iterable[Sequence[float]], *, rate: float,
                      truth_rate: float = 20.0, live: tuple[F64, F64] | None = None,
                      topics: Iterable[str] = (TOPIC_IMU, TOPIC_SPEED, TOPIC_TORQUE, TOPIC_TORQUE_CMD,
                                               TOPIC_TRUTH),
                      frame_id: str = "wheelset", extra_topics: bool = False, force: bool = False,
                      chunk_size: int = 1 << 20, compression: str = "zstd", log_offset_ns: int = 0,
-                     log_quantum_ns: int = 0) -> Path:
+                     log_quantum_ns: int = 0, log_ceil: bool = False) -> Path:
     """Write IMU/speed/torque/truth rows as a bag, the way the node graph publishes them.
 
     Parameters
@@ -1006,6 +1050,8 @@ def write_sample_bag(directory: str | os.PathLike[str], rows: Iterable[Sequence[
     log_quantum_ns : int, keyword-only
         Round log times down to multiples of this (a recorder on simulated time stamps with
         the last ``/clock`` value, so several samples share a log time); 0: exact.
+    log_ceil : bool, keyword-only
+        Round up instead (the recorder takes a burst of messages after they were published).
 
     Notes
     -----
@@ -1057,8 +1103,8 @@ def write_sample_bag(directory: str | os.PathLike[str], rows: Iterable[Sequence[
             ns = int(round(t * 1e9))
             sec, nsec = divmod(ns, 1_000_000_000)
             psec, pnsec = divmod(prev_ns, 1_000_000_000)
-            ln = off + (ns - ns % q if q else ns)
-            lp = off + (prev_ns - prev_ns % q if q else prev_ns)
+            ln = off + _quantise(ns, q, log_ceil)
+            lp = off + _quantise(prev_ns, q, log_ceil)
             if TOPIC_TORQUE in want:
                 wr.header.stamp.sec, wr.header.stamp.nanosec = psec, pnsec
                 wr.wrench.torque.y = tq
