@@ -15,6 +15,9 @@ Publishes
   (CONTRACT), once per residual message with a full window and a rule that fired; never a
   non-finite value;
 * ``/adhesion/level`` (``std_msgs/Float64``): the raw FIS output (0-100);
+* ``/adhesion/estimate_stamped`` (``geometry_msgs/Vector3Stamped``): the same estimate with the
+  stamp of the last IMU sample it used: ``vector.x`` adhesion (fraction), ``vector.y`` FIS
+  level, ``vector.z`` torque ratio (for time alignment, latency measurement and plots);
 * ``/adhesion/valid`` (``std_msgs/Bool``): true with every estimate, false while the estimate
   is withheld (warming up, inputs inconsistent, inputs stale);
 * ``/diagnostics`` every ``diagnostics_period`` and at once on a change of level:
@@ -36,7 +39,7 @@ import time
 from collections import deque
 from typing import Any
 
-from geometry_msgs.msg import WrenchStamped
+from geometry_msgs.msg import Vector3Stamped, WrenchStamped
 from std_msgs.msg import Bool, Float64, Float64MultiArray
 
 from wheelrail_monitor.fis import FuzzyEngine, load_fis
@@ -74,6 +77,8 @@ class FisEstimatorNode(GraphNode):
         self.pub_est = self.create_publisher(Float64, "/adhesion/estimate", QOS["output"])
         self.pub_level = self.create_publisher(Float64, "/adhesion/level", QOS["output"])
         self.pub_valid = self.create_publisher(Bool, "/adhesion/valid", QOS["output"])
+        self.pub_stamped = self.create_publisher(Vector3Stamped, "/adhesion/estimate_stamped", QOS["output"])
+        self._stamped_msg = Vector3Stamped()
         self.create_subscription(Float64MultiArray, "/estimator/residual_rms", self._on_rms, QOS["internal"])
         self._stamped_topic = self.create_subscription(WrenchStamped, "/traction/torque", self._on_torque,
                                                        QOS["control"]).topic_name
@@ -178,6 +183,10 @@ class FisEstimatorNode(GraphNode):
         self.pub_est.publish(Float64(data=mu))
         self.pub_level.publish(Float64(data=level))
         self.pub_valid.publish(Bool(data=True))
+        m = self._stamped_msg
+        m.header.stamp = float_to_stamp(t)
+        m.vector.x, m.vector.y, m.vector.z = mu, float(level), float(torque)
+        self.pub_stamped.publish(m)
         self.published += 1
         self._stamp = t
         if mu < self.low:
