@@ -213,18 +213,49 @@ def test_truth_by_log_time_in_bursts(lockstep: tuple[LockstepResult, list[tuple[
         assert len(wrong) == 0
 
 
-@pytest.mark.parametrize("offset_ns", [0, 1_765_000_000_123_456_789])
-def test_torque_cmd_by_log_time(lockstep: tuple[LockstepResult, list[tuple[float, ...]]], tmp_path: Path,
-                                offset_ns: int) -> None:
-    """Without /traction/torque the unstamped command is aligned by log time, also on system time."""
+@pytest.mark.parametrize("offset_ns,quantum", [(0, 0), (1_765_000_000_123_456_789, 0), (0, 100_000_000)])
+def test_torque_cmd_one_per_sample_in_order(lockstep: tuple[LockstepResult, list[tuple[float, ...]]],
+                                            tmp_path: Path, offset_ns: int, quantum: int) -> None:
+    """Without /traction/torque, one command per sample (the graph's handshake) is taken in order,
+    also on system-time log times and on log times in 100 ms bursts."""
     _, rows = lockstep
-    d = write_sample_bag(tmp_path / "cmd", rows[:600], rate=RATE, log_offset_ns=offset_ns,
+    d = write_sample_bag(tmp_path / "cmd", rows[:600], rate=RATE, log_offset_ns=offset_ns, log_quantum_ns=quantum,
                          topics=[t for t in ALL if t != TOPIC_TORQUE])
     a = load_bag_arrays(d)
     assert_array_equal(a.torque, [r[4] for r in rows[:600]])
-    assert "/traction/torque_cmd" in a.torque_source
-    assert_array_equal(a.truth_at(a.t[9::10]), [r[5] for r in rows[9:600:10]])
-    assert abs(a.log_offset - offset_ns * 1e-9) < 1e-6
+    assert "one per IMU sample" in a.torque_source
+    if quantum == 0:
+        assert_array_equal(a.truth_at(a.t[9::10]), [r[5] for r in rows[9:600:10]])
+    assert abs(a.log_offset - offset_ns * 1e-9) < 0.2
+
+
+def test_torque_cmd_by_log_time(lockstep: tuple[LockstepResult, list[tuple[float, ...]]], tmp_path: Path) -> None:
+    """Commands not one per sample (every 7th lost): the last one logged before t_k - dt/2 applies."""
+    from wheelrail_monitor.bag import BagReader, BagWriter
+
+    _, rows = lockstep
+    full = write_sample_bag(tmp_path / "full", rows[:600], rate=RATE, topics=[t for t in ALL if t != TOPIC_TORQUE])
+    d = tmp_path / "lossy"
+    kept = []
+    with BagReader(full) as r, BagWriter(d) as w:
+        for name, info in r.topics.items():
+            w.add_topic(name, info.type)
+        i = 0
+        for m in r.messages():
+            if m.topic == TOPIC_TORQUE_CMD:
+                i += 1
+                if i % 7 == 0:
+                    continue
+                kept.append(i - 1)  # answers sample i - 1, applied at sample i
+            w.write(m.topic, m.data, m.log_time, m.publish_time)
+    a = load_bag_arrays(d)
+    assert "by log time" in a.torque_source
+    applied = np.array([r[4] for r in rows[:600]])
+    expect = np.zeros(600)
+    for k in range(1, 601):  # sample k (1-based) gets the latest kept command answering a sample < k
+        j = [x for x in kept if x <= k - 1]
+        expect[k - 1] = applied[j[-1]] if j else 0.0
+    assert_array_equal(a.torque, expect)
 
 
 def test_without_any_torque_warns(lockstep: tuple[LockstepResult, list[tuple[float, ...]]], tmp_path: Path) -> None:

@@ -17,23 +17,26 @@ overwritten without ``force``.
 
 Alignment (see ``docs/analyze.md``)
 -----------------------------------
-* IMU samples (``/wheelset/imu``) define the time base: ``header.stamp``, in log-time order;
-  samples with a non-finite value, a magnitude beyond :data:`MAX_YAW_RATE` /
-  :data:`MAX_LAT_ACC` (the limits of ``kalman_bank``) or a stamp not after the previous
-  accepted one are dropped and counted. The IMU rate is ``1 / median stamp step``; it must lie
-  in 10..2000 Hz and be a multiple of the estimator's output rate (20 Hz).
-  A stamp step longer than :data:`GAP_RESET` restarts the estimator (as ``kalman_bank`` resets
-  its filters).
+* IMU samples (``/wheelset/imu``) define the time base: ``header.stamp``. Samples with a
+  non-finite value, a magnitude beyond :data:`MAX_YAW_RATE` / :data:`MAX_LAT_ACC` (the limits
+  of ``kalman_bank``) or a repeated stamp are dropped and counted; samples recorded out of
+  stamp order are used in stamp order. The IMU rate is ``1 / median stamp step``; it must lie
+  in 10..2000 Hz and be a multiple of the estimator's output rate (20 Hz). A stamp step
+  longer than :data:`GAP_RESET` restarts the estimator (as ``kalman_bank`` resets its filters).
 * Speed at sample k: the last ``/vehicle/speed`` with ``stamp <= t_k`` (before the first one:
   the first one); without the topic :data:`DEFAULT_SPEED` (said in the summary).
 * Torque applied at sample k: the last ``/traction/torque`` with ``stamp < t_k`` (the torque
-  answering sample k acts from sample k+1 on); without it ``/traction/torque_cmd`` by log
-  time (the last one received before ``t_k - dt/2``); without both 0 N m (a warning).
+  answering sample k acts from sample k+1 on); without it ``/traction/torque_cmd``: in order
+  when there is one command per IMU sample (the graph's handshake, checked against the log
+  times), else by log time (the last one at or before ``t_k - dt/2``); without both 0 N m
+  (a warning).
 * Unstamped topics (``/wheelset/true_adhesion``, ``/adhesion/estimate``,
-  ``/traction/torque_cmd``) are put on the stamp time base with the median of
-  ``log_time - stamp`` over the IMU samples (0 for a bag recorded on simulated time, the
-  epoch offset for one recorded on system time). The truth at an estimate instant is the
-  nearest truth message; the live estimate the nearest one within one output period.
+  ``/traction/torque_cmd``) are aligned by log time: a log time L is put at the latest IMU
+  stamp recorded with a log time <= L, and messages that land on the same time (a recorder
+  takes bursts) are spread back from it at the topic's period. That works on simulated-time
+  bags (log times of ``/clock`` resolution) and system-time bags alike. The truth at an
+  estimate instant is the nearest truth message; the live estimate the nearest one within
+  half an output period.
 
 Reading is fast: for indexed MCAP files (every bag this package, rosbag2, ``mcap_ros2`` and
 ``rosbags`` write) the chunks holding the wanted topics are decompressed and the needed
@@ -170,13 +173,18 @@ def _cdr_fields(buf: NDArray[np.uint8], data: I64, size: I64, type_name: str
     return stamp, _gather(buf, body + p + off, "<f8")
 
 
+_ZSTD: list[Any] = []
+
+
 def _decompress(compression: str, data: bytes, size: int) -> bytes:
     if compression in ("", "none"):
         return data
     if compression == "zstd":
-        import zstandard
+        if not _ZSTD:
+            import zstandard
 
-        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+            _ZSTD.append(zstandard.ZstdDecompressor())
+        return _ZSTD[0].decompress(data, max_output_size=size)  # type: ignore[no-any-return]
     if compression == "lz4":
         import lz4.frame
 
@@ -340,7 +348,8 @@ class BagArrays:
     rate : float
         IMU rate [Hz] (median stamp step, rounded to a multiple of the output rate).
     log_offset : float
-        Median of ``log_time - stamp`` over the IMU samples [s]; maps log times onto stamps.
+        Median of ``log_time - stamp`` over the IMU samples [s] (0 on simulated time, the
+        epoch on system time); used for messages logged before the first IMU sample.
     truth_t, truth_v : ndarray
         ``/wheelset/true_adhesion`` messages: time on the stamp base [s] and value (empty if none).
     live_t, live_v : ndarray
@@ -348,7 +357,7 @@ class BagArrays:
     speed_source, torque_source : str
         Where speed and torque came from (for the summary).
     dropped : dict
-        IMU samples dropped, by reason (``non-finite``, ``out of range``, ``not after previous``).
+        IMU samples dropped, by reason (``non-finite``, ``out of range``, ``duplicate stamp``).
     notes : tuple of str
         Warnings for the summary.
     counts : dict
@@ -557,9 +566,20 @@ def load_bag_arrays(path: str | os.PathLike[str], *, output_rate: float = 20.0,
         torque_source = f"{TOPIC_TORQUE} (stamped; torque answering sample k applied from k+1)"
     elif TOPIC_TORQUE_CMD in cols and len(cols[TOPIC_TORQUE_CMD].log_ns):
         c = cols[TOPIC_TORQUE_CMD]
-        torque = applied(to_stamp(c.log_ns, None), c.values, t_ns - half_dt_ns + 1)
-        torque_source = f"{TOPIC_TORQUE_CMD} (unstamped, by log time)"
-        notes.append(f"no {TOPIC_TORQUE}: torque from {TOPIC_TORQUE_CMD} aligned by log time")
+        mapped = to_stamp(c.log_ns, None)
+        n_cmd = len(c.values)
+        # One reply per sample (the graph's handshake: the i-th command answers sample i-1, the
+        # first one t = 0): take them in order when the log times agree with that to 0.5 s.
+        prev_t = np.r_[t_ns[0] - 2 * half_dt_ns, t_ns[:-1]]
+        one_each = n_cmd in (len(t_ns), len(t_ns) + 1) and bool(
+            np.all(np.abs(mapped[:len(t_ns)] - prev_t[:n_cmd]) < 500_000_000))
+        if one_each:
+            torque = np.where(np.isfinite(c.values[:len(t_ns)]), c.values[:len(t_ns)], 0.0)
+            torque_source = f"{TOPIC_TORQUE_CMD} (unstamped, one per IMU sample: taken in order)"
+        else:
+            torque = applied(mapped, c.values, t_ns - half_dt_ns + 1)
+            torque_source = f"{TOPIC_TORQUE_CMD} (unstamped, by log time)"
+        notes.append(f"no {TOPIC_TORQUE}: torque from {TOPIC_TORQUE_CMD}")
     else:
         torque = np.zeros(len(t_ns))
         torque_source = "none: 0 N m"
