@@ -326,7 +326,7 @@ def _no_imu_bag(tmp_path: Path) -> Path:
     return write_sample_bag(tmp_path / "noimu", _random_rows(50, RATE, seed=2), rate=RATE, topics=(TOPIC_SPEED,))
 
 
-@pytest.mark.parametrize("kind", ["missing", "empty", "random", "corrupt", "no_imu", "directory"])
+@pytest.mark.parametrize("kind", ["missing", "empty", "random", "corrupt", "truncated", "no_imu", "directory"])
 def test_bad_inputs_exit_2_with_one_line(tmp_path: Path, kind: str) -> None:
     if kind == "missing":
         target, name = tmp_path / "nothing_here", "nothing_here"
@@ -343,6 +343,12 @@ def test_bad_inputs_exit_2_with_one_line(tmp_path: Path, kind: str) -> None:
         magic = b"\x89MCAP0\r\n"
         target.write_bytes(magic + np.random.default_rng(8).bytes(4096) + magic)
         name = "garbage.mcap"
+    elif kind == "truncated":  # a recorder killed before the summary: refused, recover suggested
+        full = write_sample_bag(tmp_path / "cut", _random_rows(400, RATE, seed=3), rate=RATE, chunk_size=4000)
+        data = (full / "cut_0.mcap").read_bytes()
+        target = tmp_path / "cut.mcap"
+        target.write_bytes(data[: len(data) // 2])
+        name = "cut.mcap"
     elif kind == "no_imu":
         target, name = _no_imu_bag(tmp_path), "noimu"
     else:
@@ -355,6 +361,8 @@ def test_bad_inputs_exit_2_with_one_line(tmp_path: Path, kind: str) -> None:
     assert p.stderr.count("\n") == 1 and p.stderr.startswith("wheelrail-monitor analyze: error: ")
     assert name in p.stderr and "Traceback" not in p.stderr
     assert not (tmp_path / "out" / "estimate.csv").exists()
+    if kind == "truncated":
+        assert "truncated MCAP file" in p.stderr and "recover" in p.stderr
 
 
 def test_progress_bar_only_on_a_terminal_for_long_bags(tmp_path: Path) -> None:
