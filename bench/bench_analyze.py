@@ -118,18 +118,21 @@ def main() -> None:
     ap.add_argument("--sim", type=float, default=40.0, help="seconds of lockstep simulation, repeated")
     ap.add_argument("--repeat", type=int, default=3, help="whole-process runs")
     ap.add_argument("--dir", help="work directory (default: a temporary one)")
+    ap.add_argument("--reuse", action="store_true", help="keep the bags already in --dir (same options)")
     args = ap.parse_args()
 
     work = Path(args.dir or tempfile.mkdtemp(prefix="bench_analyze_"))
     bag = work / "bench_bag"
     out = work / "bench_bag_analysis"
     t0 = time.perf_counter()
-    rows = _rows(args.sim, args.duration, args.rate)
-    write_sample_bag(bag, rows, rate=args.rate, extra_topics=True, force=True)
     short = work / "bench_bag_short"  # a fifth of the duration, for the fixed + per-second fit
     short_duration = args.duration / 5
-    write_sample_bag(short, rows[:int(round(short_duration * args.rate))], rate=args.rate, extra_topics=True,
-                     force=True)
+    if not (args.reuse and bag.is_dir() and short.is_dir()):
+        rows = _rows(args.sim, args.duration, args.rate)
+        write_sample_bag(bag, rows, rate=args.rate, extra_topics=True, force=True)
+        write_sample_bag(short, rows[:int(round(short_duration * args.rate))], rate=args.rate,
+                         extra_topics=True, force=True)
+        del rows
     size = sum(f.stat().st_size for f in bag.glob("*.mcap"))
     from wheelrail_monitor.bag import BagReader
 
@@ -139,6 +142,7 @@ def main() -> None:
           f"written in {time.perf_counter() - t0:.1f} s")
 
     # 1. whole process
+    print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())} ({os.cpu_count()} CPUs)")
     py = sys.executable
     cmd = [py, "-m", "wheelrail_monitor", "analyze", str(bag), "--out", str(out), "--force"]
     walls = [_wall(cmd) for _ in range(args.repeat)]
@@ -190,12 +194,12 @@ def main() -> None:
     engine = FuzzyEngine(load_fis())
     t_fis = _best(lambda: engine.evaluate_batch(inputs), args.repeat)
 
-    # reading: the library iterator + rclpy deserialisation, for comparison
+    # reading: the library iterator + rclpy deserialisation, for comparison (first 60 s of the bag)
     wanted = ["/wheelset/imu", "/vehicle/speed", "/traction/torque", "/traction/torque_cmd",
               "/wheelset/true_adhesion"]
     with BagReader(bag) as rd:
         c5 = time.perf_counter()
-        raw = [m for m in rd.messages(wanted)]
+        raw = [m for m in rd.messages(wanted, end_time=rd.start_time + 60_000_000_000)]
         c6 = time.perf_counter()
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import Imu
@@ -207,6 +211,7 @@ def main() -> None:
     c8 = time.perf_counter()
     n_raw = len(raw)
     del raw
+    n_msgs_wanted = sum(a.counts.values()) - a.counts.get("/adhesion/estimate", 0)
 
     def line(name: str, sec: float, note: str = "") -> None:
         print(f"  {name:44s} {sec * 1e3:9.1f} ms  {args.duration / sec if sec > 0 else float('inf'):9.0f}x  {note}")
@@ -224,15 +229,18 @@ def main() -> None:
     line("csv", tm["csv"])
     line("plot (matplotlib Agg, PNG)", tm["plot"])
     print("reading alternatives, for comparison:")
-    line("mcap iterator, wanted topics (BagReader)", c6 - c5, f"{n_raw} messages, "
+    scale = n_msgs_wanted / n_raw
+    line("mcap iterator, wanted topics (BagReader)", (c6 - c5) * scale, f"extrapolated from the first 60 s: "
          f"{(c6 - c5) / n_raw * 1e6:.1f} us/message")
-    line(f"deserialize_message(Imu) x {len(imu_raw)}", c8 - c7, f"{(c8 - c7) / len(imu_raw) * 1e6:.1f} us each")
+    line("deserialize_message(Imu), every sample", (c8 - c7) / len(imu_raw) * n,
+         f"extrapolated: {(c8 - c7) / len(imu_raw) * 1e6:.1f} us each")
     E2 = modal_run_batch(bank, a.yaw_rate, a.lat_acc, a.speed)
     t_modal = _best(lambda: modal_run_batch(bank, a.yaw_rate, a.lat_acc, a.speed), args.repeat)
     rel = float(np.max(np.abs(E2 - E)) / np.max(np.abs(E)))
     print("what would fix the estimator (proposal for kalman.py, not used by analyze):")
     line("modal run_batch (lfilter per mode)", t_modal, f"{t_modal / n * 1e6:.2f} us/IMU sample, "
          f"max |dE|/max|E| = {rel:.1e}, {t_kalman / t_modal:.1f}x faster")
+    print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     in_proc = sum(tm.values())
     print(f"in-process total {in_proc:.3f} s; whole process best {best:.3f} s "
           f"(the rest, {best - in_proc:.3f} s, is start-up, imports and exit)")
