@@ -1,0 +1,661 @@
+"""The node graph as separate processes: messages lost per hop, IMU-to-estimate latency, CPU per process.
+
+Runs the real graph, ``python -m wheelrail_monitor run --curve C_A --duration S --speedup 1
+--params <bench params> --quiet``, as a subprocess, once per IMU rate (default 200 Hz and
+1 kHz, 30 s each). At rate R the bench params set ``rate: R`` for every node and
+``kalman_bank.decimation = residual_rms.decimation = R / 20`` so that the estimate stays at
+20 Hz (clock_rate 100 Hz, truth_rate 20 Hz and control_rate 200 Hz divide every rate used).
+
+Beside the graph, in the same run and on the same domain, two baseline processes:
+
+* ``bare_sub``: a bare rclpy subscriber of ``/wheelset/imu`` (same QoS as ``kalman_bank``:
+  best effort, keep last 500) spun by the default ``SingleThreadedExecutor``, a counting
+  callback: its CPU per message is the cost of the executor's wake-up per message;
+* ``bare_pub``: publishes ``sensor_msgs/Imu`` on ``/bench/imu`` at the IMU rate (one matched,
+  never-taken reader in this bench process), timing every ``publish()`` call with the thread's
+  CPU clock: the cost of publishing one message.
+
+What is measured (all from outside the nodes, nothing in the graph is changed):
+
+* **CPU per process**: ``utime + stime`` of ``/proc/<pid>/stat`` (all threads) and of each
+  ``/proc/<pid>/task/<tid>/stat`` (the Python main thread against the DDS threads), sampled
+  every 0.1 s; reported over the steady window ``1 s <= /clock <= duration - 0.5 s`` of
+  simulated time (start-up, imports and gain design excluded), as a share of one core and
+  per message of the process's own input. The node processes are the children of the
+  ``run`` process (found by parent pid); ``run`` itself (supervisor + live view) is listed
+  apart.
+* **Messages per hop**: IMU samples published (``duration x rate``, the simulator publishes
+  exactly that many), received by ``bare_sub``, accepted by ``kalman_bank`` (its
+  ``/diagnostics`` ``accepted`` and rejection counts), residual rows seen on
+  ``/estimator/residuals`` (their stamps are checked against the sample grid: every missing
+  stamp is an IMU sample lost before the Kalman bank), ``/estimator/residual_rms`` messages
+  (expected: rows / decimation), estimates published (``fis_estimator`` diagnostics
+  ``published``; expected: RMS messages with a full window minus ``withheld``) and received
+  here on ``/adhesion/estimate_stamped``.
+* **Latency**: ``/adhesion/estimate_stamped`` carries the stamp of the last IMU sample the
+  estimate used. The simulator publishes ``/clock = c`` right after the IMU sample stamped
+  ``c``; this process records (wall time of receipt, ``c``) pairs and maps an IMU stamp to
+  wall time by linear interpolation. Latency = wall receipt of the estimate - wall time of
+  its IMU stamp. Both receipts go through this process's own executor, so the figure includes
+  one rclpy wake-up at each end; the mapping's own jitter is reported as the residual of the
+  (wall, clock) pairs against a straight line over the window.
+
+Usage::
+
+    .venv/bin/python bench/bench_graph.py [--rates 200 1000] [--duration 30] [--json FILE]
+        [--profile DIR --py-spy PATH]
+
+DDS stays on this host (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``); the domain is
+``ROS_DOMAIN_ID`` if set, else 171. With ``--profile DIR`` a py-spy (not part of the venv:
+``--py-spy`` names its executable) records each node process for 10 s of the steady window
+(``--native``, raw collapsed stacks in ``DIR``); py-spy's own sampling then loads the machine,
+so the CPU figures of a profiled run are not the benchmark figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+ROOT = Path(__file__).resolve().parent.parent
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+EST_RATE = 20.0
+NODE_ORDER = ("wheelset_sim", "kalman_bank", "residual_rms", "fis_estimator", "traction_pi")
+
+BARE_SUB = r"""
+import json, sys, rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Imu
+rclpy.init()
+node = rclpy.create_node("bench_bare_sub")
+qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=500, reliability=ReliabilityPolicy.BEST_EFFORT,
+                 durability=DurabilityPolicy.VOLATILE)
+n = 0
+def cb(msg):
+    global n
+    n += 1
+node.create_subscription(Imu, "/wheelset/imu", cb, qos)
+ex = SingleThreadedExecutor()
+ex.add_node(node)
+try:
+    ex.spin()
+except (KeyboardInterrupt, ExternalShutdownException):
+    pass
+print(json.dumps({"received": n}), flush=True)
+"""
+
+BARE_PUB = r"""
+import json, signal, sys, time, rclpy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Imu
+rate = float(sys.argv[1])
+rclpy.init()
+node = rclpy.create_node("bench_bare_pub")
+qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=500, reliability=ReliabilityPolicy.BEST_EFFORT,
+                 durability=DurabilityPolicy.VOLATILE)
+pub = node.create_publisher(Imu, "/bench/imu", qos)
+stop = False
+def on_signal(*_):
+    global stop
+    stop = True
+signal.signal(signal.SIGINT, on_signal)
+signal.signal(signal.SIGTERM, on_signal)
+t_end = time.monotonic() + 30
+while not stop and pub.get_subscription_count() == 0 and time.monotonic() < t_end:
+    time.sleep(0.05)
+m = Imu()
+m.header.frame_id = "wheelset_imu"
+m.orientation_covariance[0] = -1.0
+m.angular_velocity_covariance[8] = 1e-6
+m.linear_acceleration_covariance[4] = 1e-2
+n, cpu_ns, wall_ns = 0, 0, 0
+t0 = time.monotonic()
+tc, pc = time.thread_time_ns, time.perf_counter_ns
+while not stop:
+    target = t0 + (n + 1) / rate
+    d = target - time.monotonic()
+    if d > 0:
+        time.sleep(d)
+    ns = time.time_ns()
+    m.header.stamp.sec, m.header.stamp.nanosec = divmod(ns, 1_000_000_000)
+    m.angular_velocity.z = 1e-3 * (n % 100)
+    c, w = tc(), pc()
+    pub.publish(m)
+    cpu_ns += tc() - c
+    wall_ns += pc() - w
+    n += 1
+print(json.dumps({"published": n, "publish_cpu_s": cpu_ns * 1e-9, "publish_wall_s": wall_ns * 1e-9,
+                  "seconds": time.monotonic() - t0}), flush=True)
+node.destroy_node()
+rclpy.try_shutdown()
+"""
+
+
+# ---------------------------------------------------------------------------- /proc
+def _stat(path: str) -> tuple[str, list[bytes]] | None:
+    try:
+        with open(path, "rb") as fh:
+            raw = fh.read()
+    except OSError:
+        return None
+    i, j = raw.find(b"("), raw.rfind(b")")
+    return raw[i + 1:j].decode("utf-8", "replace"), raw[j + 2:].split()
+
+
+def _ticks(rest: list[bytes]) -> int:
+    return int(rest[11]) + int(rest[12])  # utime + stime (fields 14, 15)
+
+
+def _cmdline(pid: int) -> list[str]:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as fh:
+            return [a.decode("utf-8", "replace") for a in fh.read().split(b"\0") if a]
+    except OSError:
+        return []
+
+
+def children(ppid: int) -> list[int]:
+    """Live processes whose parent is ``ppid``."""
+    out = []
+    for e in os.scandir("/proc"):
+        if e.name.isdigit():
+            st = _stat(f"/proc/{e.name}/stat")
+            if st and st[1][0] not in (b"Z", b"X") and int(st[1][1]) == ppid:
+                out.append(int(e.name))
+    return out
+
+
+@dataclass
+class ProcSample:
+    """CPU ticks of one process at one instant: total and per thread (tid -> (comm, ticks))."""
+
+    total: int
+    threads: dict[int, tuple[str, int]]
+
+
+def sample_process(pid: int) -> ProcSample | None:
+    st = _stat(f"/proc/{pid}/stat")
+    if st is None or st[1][0] in (b"Z", b"X"):
+        return None
+    threads = {}
+    try:
+        tids = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        tids = []
+    for t in tids:
+        ts = _stat(f"/proc/{pid}/task/{t}/stat")
+        if ts is not None:
+            threads[int(t)] = (ts[0], _ticks(ts[1]))
+    return ProcSample(_ticks(st[1]), threads)
+
+
+# ---------------------------------------------------------------------------- in-bench ROS side
+@dataclass
+class Observations:
+    """What this process receives from the graph (wall times from ``time.monotonic``)."""
+
+    clock: list[tuple[float, float]] = field(default_factory=list)        # (wall, clock)
+    estimates: list[tuple[float, float]] = field(default_factory=list)    # (wall, stamp)
+    residual_stamps: list[float] = field(default_factory=list)
+    residual_batches: int = 0
+    rms: list[tuple[float, bool]] = field(default_factory=list)           # (t, full)
+    diag: dict[str, dict[str, str]] = field(default_factory=dict)         # status name -> values
+    clock_now: float = -1.0
+
+
+class BenchNode:
+    """The bench's own rclpy node: subscriptions to the low-rate topics, spun in a thread."""
+
+    def __init__(self, domain: int) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import Vector3Stamped
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from rclpy.signals import SignalHandlerOptions
+        from rosgraph_msgs.msg import Clock
+        from sensor_msgs.msg import Imu
+        from std_msgs.msg import Float64MultiArray
+
+        from wheelrail_monitor.nodes.common import QOS
+        from wheelrail_monitor.rosutil import confine_dds_env
+
+        confine_dds_env()
+        self.obs = Observations()
+        self._lock = threading.Lock()
+        self.ctx = Context()
+        rclpy.init(context=self.ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node("bench_graph", context=self.ctx, start_parameter_services=False)
+        n = self.node
+        clock_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.BEST_EFFORT,
+                               durability=DurabilityPolicy.VOLATILE)
+        n.create_subscription(Clock, "/clock", self._on_clock, clock_qos)
+        n.create_subscription(Vector3Stamped, "/adhesion/estimate_stamped", self._on_estimate, QOS["output"])
+        n.create_subscription(Float64MultiArray, "/estimator/residuals", self._on_residuals, QOS["internal"])
+        n.create_subscription(Float64MultiArray, "/estimator/residual_rms", self._on_rms, QOS["internal"])
+        n.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, QOS["diagnostics"])
+        # The matched reader of bare_pub: a subscription on a node no executor waits on (never taken).
+        self._sink = rclpy.create_node("bench_graph_sink", context=self.ctx, start_parameter_services=False,
+                                       enable_rosout=False)
+        self._sink.create_subscription(Imu, "/bench/imu", lambda _m: None, QOS["imu"])
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(n)
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._spin, name="bench-spin", daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop.is_set():
+            self.ex.spin_once(timeout_sec=0.05)
+
+    def _on_clock(self, msg: Any) -> None:
+        w = time.monotonic()
+        c = msg.clock.sec + 1e-9 * msg.clock.nanosec
+        self.obs.clock.append((w, c))
+        self.obs.clock_now = c
+
+    def _on_estimate(self, msg: Any) -> None:
+        w = time.monotonic()
+        self.obs.estimates.append((w, msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec))
+
+    def _on_residuals(self, msg: Any) -> None:
+        d = np.asarray(msg.data, dtype=float)
+        w = msg.layout.dim[1].size if len(msg.layout.dim) > 1 else 5
+        self.obs.residual_batches += 1
+        self.obs.residual_stamps.extend(d.reshape(-1, w)[:, 0].tolist())
+
+    def _on_rms(self, msg: Any) -> None:
+        d = list(msg.data)
+        self.obs.rms.append((d[0], d[-1] > 0.5))
+
+    def _on_diag(self, msg: Any) -> None:
+        for st in msg.status:
+            self.obs.diag[st.name] = {kv.key: kv.value for kv in st.values}
+
+    def close(self) -> None:
+        import rclpy
+
+        self._stop.set()
+        self.thread.join(timeout=2.0)
+        self.ex.remove_node(self.node)
+        self.ex.shutdown(timeout_sec=1.0)
+        self._sink.destroy_node()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
+# ---------------------------------------------------------------------------- one run
+def bench_params(rate: float) -> dict[str, Any]:
+    dec = int(round(rate / EST_RATE))
+    if abs(rate / EST_RATE - dec) > 1e-9:
+        raise SystemExit(f"bench_graph: rate {rate:g} Hz is not a multiple of {EST_RATE:g} Hz")
+    return {"/**": {"ros__parameters": {"rate": float(rate)}},
+            "kalman_bank": {"ros__parameters": {"decimation": dec}},
+            "residual_rms": {"ros__parameters": {"decimation": dec}}}
+
+
+def _role(cmd: list[str]) -> str | None:
+    from wheelrail_monitor.run_cmd import NODE_MODULES
+
+    for name, mod in NODE_MODULES.items():
+        if mod in cmd:
+            return name
+    if "record" in cmd:
+        return "recorder"
+    return None
+
+
+def _start(cmd: list[str], env: dict[str, str], out: Path) -> subprocess.Popen[bytes]:
+    with open(out, "wb") as fh:  # the child keeps its own descriptor
+        return subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT,
+                                start_new_session=True, cwd=ROOT)
+
+
+def _stop(p: subprocess.Popen[bytes], timeout: float = 10.0) -> None:
+    """SIGINT, then SIGKILL, to the process group of a process this bench started."""
+    if p.poll() is None:
+        try:
+            os.killpg(p.pid, signal.SIGINT)
+        except ProcessLookupError:
+            pass
+        try:
+            p.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+
+
+def run_once(rate: float, duration: float, domain: int, curve: str, tmp: Path, *,
+             profile_dir: Path | None = None, py_spy: str | None = None, raw_dir: Path | None = None
+             ) -> dict[str, Any]:
+    """One benchmark run at IMU rate ``rate``; returns every figure (see module docstring)."""
+    params_file = tmp / f"bench_params_{rate:g}.yaml"
+    params_file.write_text(yaml.safe_dump(bench_params(rate), sort_keys=False), encoding="utf-8")
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(domain)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env.get("ROS_AUTOMATIC_DISCOVERY_RANGE") or "LOCALHOST"
+    env["PYTHONUNBUFFERED"] = "1"
+    os.environ["ROS_DOMAIN_ID"] = str(domain)
+
+    bench = BenchNode(domain)
+    bare_sub = _start([sys.executable, "-c", BARE_SUB], env, tmp / f"bare_sub_{rate:g}.out")
+    bare_pub = _start([sys.executable, "-c", BARE_PUB, str(rate)], env, tmp / f"bare_pub_{rate:g}.out")
+    run_cmd = [sys.executable, "-m", "wheelrail_monitor", "run", "--params", str(params_file), "--curve", curve,
+               "--duration", f"{duration:g}", "--speedup", "1", "--quiet"]
+    load0 = os.getloadavg()
+    run = _start(run_cmd, env, tmp / f"run_{rate:g}.out")
+    samples: list[tuple[float, float, dict[str, tuple[int, ProcSample]]]] = []  # (wall, clock, role -> (pid, s))
+    fixed = {"run": run.pid, "bare_sub": bare_sub.pid, "bare_pub": bare_pub.pid, "bench": os.getpid()}
+    profiles: list[subprocess.Popen[bytes]] = []
+    t_deadline = time.monotonic() + 3 * duration + 120
+    try:
+        while run.poll() is None:
+            if time.monotonic() > t_deadline:
+                raise SystemExit(f"bench_graph: the run at {rate:g} Hz did not end in time")
+            pids = dict(fixed)
+            for c in children(run.pid):
+                r = _role(_cmdline(c))
+                if r is not None:
+                    pids[r] = c
+            now, clk = time.monotonic(), bench.obs.clock_now
+            snap = {}
+            for role, pid in pids.items():
+                s = sample_process(pid)
+                if s is not None:
+                    snap[role] = (pid, s)
+            samples.append((now, clk, snap))
+            if profile_dir is not None and py_spy and not profiles and clk >= 2.0:
+                profile_dir.mkdir(parents=True, exist_ok=True)
+                for role in NODE_ORDER:
+                    if role in pids:
+                        out = profile_dir / f"{role}_{rate:g}Hz.txt"
+                        profiles.append(subprocess.Popen(
+                            [py_spy, "record", "-p", str(pids[role]), "-d", "10", "-r", "100", "--native",
+                             "-f", "raw", "-o", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
+            time.sleep(0.1)
+        time.sleep(0.5)  # what is still in flight to this process
+    finally:
+        for p in profiles:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+        _stop(run)
+        _stop(bare_pub)
+        _stop(bare_sub)
+        bench.close()
+    load1 = os.getloadavg()
+    out_pub = (tmp / f"bare_pub_{rate:g}.out").read_text(errors="replace").strip().splitlines()
+    out_sub = (tmp / f"bare_sub_{rate:g}.out").read_text(errors="replace").strip().splitlines()
+    pub_res = json.loads(out_pub[-1]) if out_pub and out_pub[-1].startswith("{") else {}
+    sub_res = json.loads(out_sub[-1]) if out_sub and out_sub[-1].startswith("{") else {}
+    if raw_dir is not None:
+        raw_dir.mkdir(parents=True, exist_ok=True)
+        np.savez(raw_dir / f"graph_{rate:g}Hz.npz", clock=np.asarray(bench.obs.clock),
+                 estimates=np.asarray(bench.obs.estimates), residual_stamps=np.asarray(bench.obs.residual_stamps))
+    return analyse(rate, duration, bench.obs, samples, pub_res, sub_res, run.returncode, load0, load1,
+                   (tmp / f"run_{rate:g}.out").read_text(errors="replace"))
+
+
+# ---------------------------------------------------------------------------- analysis
+def _window(samples: list[tuple[float, float, dict[str, tuple[int, ProcSample]]]], c_a: float, c_b: float
+            ) -> tuple[Any, Any]:
+    first = next((s for s in samples if s[1] >= c_a), None)
+    last = next((s for s in reversed(samples) if 0 <= s[1] <= c_b), None)
+    if first is None or last is None or last[0] <= first[0]:
+        raise SystemExit("bench_graph: no steady window seen (did the graph run?)")
+    return first, last
+
+
+def _thread_split(a: ProcSample, b: ProcSample, pid: int) -> tuple[float, dict[str, float]]:
+    """Ticks of the main thread and of the other threads by name, between two samples."""
+    main = 0
+    other: dict[str, float] = defaultdict(float)
+    for tid, (comm, tk) in b.threads.items():
+        d = tk - a.threads.get(tid, (comm, 0))[1]
+        if tid == pid:
+            main += d
+        else:
+            other[comm] += d
+    return main, dict(other)
+
+
+def analyse(rate: float, duration: float, obs: Observations, samples: list[Any], pub_res: dict[str, Any],
+            sub_res: dict[str, Any], run_rc: int | None, load0: tuple[float, ...], load1: tuple[float, ...],
+            run_out: str) -> dict[str, Any]:
+    c_a, c_b = 1.0, duration - 0.5
+    first, last = _window(samples, c_a, c_b)
+    wall = last[0] - first[0]
+    sim_s = last[1] - first[1]
+    n_imu = sim_s * rate
+    dec = int(round(rate / EST_RATE))
+    per_msg = {  # role -> (messages of its input in the window, what they are)
+        "wheelset_sim": (n_imu, "IMU sample published"),
+        "kalman_bank": (n_imu, "IMU message"),
+        "residual_rms": (n_imu / dec, "residual batch"),
+        "fis_estimator": (sim_s * EST_RATE, "RMS message"),
+        "traction_pi": (sim_s * 200.0, "control step"),
+        "bare_sub": (n_imu, "IMU message"),
+        "bare_pub": (wall * rate, "IMU message published (incl. pacing loop)"),
+    }
+    cpu: dict[str, dict[str, Any]] = {}
+    for role in first[2]:
+        if role not in last[2]:
+            continue
+        pid_a, sa = first[2][role]
+        pid_b, sb = last[2][role]
+        if pid_a != pid_b:
+            cpu[role] = {"note": f"restarted in the window (pid {pid_a} -> {pid_b})"}
+            continue
+        secs = (sb.total - sa.total) / CLK_TCK
+        main, other = _thread_split(sa, sb, pid_a)
+        d: dict[str, Any] = {"pid": pid_a, "cpu_s": secs, "core": secs / wall, "main_core": main / CLK_TCK / wall,
+                             "per_sim_s": secs / sim_s,
+                             "threads_core": {k: v / CLK_TCK / wall for k, v in sorted(other.items(), key=lambda x: -x[1])
+                                              if v > 0}}
+        if role in per_msg:
+            n, what = per_msg[role]
+            d["per_msg_us"] = 1e6 * secs / n
+            d["main_per_msg_us"] = 1e6 * main / CLK_TCK / n
+            d["per_msg_of"] = what
+        cpu[role] = d
+    # The graph's CPU per simulated second: what it needs to keep pace at speedup 1 (equal to the
+    # wall share when the simulator keeps pace; larger than it when the machine is overloaded).
+    graph_core = sum(cpu[r]["per_sim_s"] for r in NODE_ORDER if "core" in cpu.get(r, {}))
+    graph_wall_core = sum(cpu[r]["core"] for r in NODE_ORDER if "core" in cpu.get(r, {}))
+
+    # -- hops
+    n_pub = int(round(duration * rate))
+    grid = np.round(np.asarray(obs.residual_stamps) * rate).astype(np.int64)
+    uniq = np.unique(grid)
+    expected = np.arange(1, n_pub + 1)
+    missing = np.setdiff1d(expected, uniq)
+    kb = obs.diag.get("wheelrail_monitor: kalman_bank", {})
+    rejected = {k: v for k, v in kb.items() if k.startswith("rejected")}
+    fis = obs.diag.get("wheelrail_monitor: adhesion", {})
+    rms_full = sum(1 for _, f in obs.rms if f)
+    hops = {
+        "imu_published": n_pub,
+        "imu_bare_sub": sub_res.get("received"),
+        "kalman_accepted": int(kb["accepted"]) if "accepted" in kb else None,
+        "kalman_rejected": rejected,
+        "kalman_resets": kb.get("resets"),
+        "residual_rows": len(obs.residual_stamps),
+        "residual_unique_stamps": int(uniq.size),
+        "imu_lost_before_kalman": int(missing.size),
+        "first_missing": [int(x) for x in missing[:10]],
+        "residual_batches": obs.residual_batches,
+        "residual_batches_expected": len(obs.residual_stamps) / dec,
+        "rms_messages": len(obs.rms),
+        "rms_expected": len(obs.residual_stamps) // dec,
+        "rms_full": rms_full,
+        "fis_published": int(fis["published"]) if "published" in fis else None,
+        "fis_withheld": int(fis["withheld"]) if "withheld" in fis else None,
+        "estimates_received": len(obs.estimates),
+    }
+
+    # -- latency
+    ck = np.asarray(obs.clock, dtype=float)
+    ck = ck[np.concatenate([[True], np.diff(ck[:, 1]) > 0])] if len(ck) else ck  # increasing clock only
+    est = np.asarray(obs.estimates, dtype=float).reshape(-1, 2)
+    sel = (est[:, 1] >= ck[0, 1]) & (est[:, 1] <= ck[-1, 1]) if len(ck) > 1 else np.zeros(len(est), bool)
+    lat = est[sel, 0] - np.interp(est[sel, 1], ck[:, 1], ck[:, 0])
+    win = (ck[:, 1] >= c_a) & (ck[:, 1] <= c_b)
+    if win.sum() > 2:
+        # Interpolation error is bounded by how unevenly the /clock messages arrive: the
+        # deviation of each receipt interval from its simulated interval (speedup 1).
+        dev = np.abs(np.diff(ck[win, 0]) - np.diff(ck[win, 1]))
+        off = ck[win, 0] - ck[win, 1]
+        lag = off - off.min()  # the simulator behind its own best pace (caught up later)
+        jitter = {"p50_abs_ms": 1e3 * float(np.percentile(dev, 50)), "p99_abs_ms": 1e3 * float(np.percentile(dev, 99)),
+                  "max_abs_ms": 1e3 * float(np.max(dev)), "lag_p50_ms": 1e3 * float(np.percentile(lag, 50)),
+                  "lag_max_ms": 1e3 * float(np.max(lag)),
+                  "clock_msgs": int(len(ck)), "clock_expected": int(round(duration * 100))}
+    else:
+        jitter = {}
+    latency = ({"n": int(lat.size), "p50_ms": 1e3 * float(np.percentile(lat, 50)),
+                "p99_ms": 1e3 * float(np.percentile(lat, 99)), "max_ms": 1e3 * float(np.max(lat)),
+                "min_ms": 1e3 * float(np.min(lat))} if lat.size else {"n": 0})
+    baseline = {
+        "publish_cpu_us": 1e6 * pub_res["publish_cpu_s"] / pub_res["published"] if pub_res.get("published") else None,
+        "publish_wall_us": 1e6 * pub_res["publish_wall_s"] / pub_res["published"] if pub_res.get("published") else None,
+        "bare_pub_published": pub_res.get("published"),
+        "bare_pub_rate": pub_res["published"] / pub_res["seconds"] if pub_res.get("seconds") else None,
+    }
+    return {"rate": rate, "duration": duration, "decimation": dec, "window": {"wall_s": wall, "sim_s": sim_s},
+            "run_returncode": run_rc, "loadavg_before": load0, "loadavg_after": load1, "cpu": cpu,
+            "graph_core": graph_core, "graph_wall_core": graph_wall_core, "hops": hops, "latency": latency, "clock_jitter": jitter,
+            "baseline": baseline, "run_output_tail": run_out.strip().splitlines()[-6:]}
+
+
+# ---------------------------------------------------------------------------- report
+def _f(x: Any, fmt: str) -> str:
+    return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else format(x, fmt)
+
+
+def print_report(results: list[dict[str, Any]], out: Any = sys.stdout) -> None:
+    w = out.write
+    rates = [r["rate"] for r in results]
+    hdr = "".join(f"{f'{r:g} Hz':>14}" for r in rates)
+    w(f"\n== messages per hop (whole run) ==\n{'':44}{hdr}\n")
+    rows = [("IMU published by wheelset_sim", "imu_published", "d"),
+            ("IMU received by bare_sub (2nd reader)", "imu_bare_sub", "d"),
+            ("IMU accepted by kalman_bank (diag)", "kalman_accepted", "d"),
+            ("residual rows seen (/estimator/residuals)", "residual_rows", "d"),
+            ("IMU samples lost before kalman_bank", "imu_lost_before_kalman", "d"),
+            ("residual batches seen", "residual_batches", "d"),
+            ("residual_rms messages seen", "rms_messages", "d"),
+            ("  expected: rows / decimation", "rms_expected", "d"),
+            ("  with a full window", "rms_full", "d"),
+            ("estimates published (fis diag)", "fis_published", "d"),
+            ("  withheld (no rule fired, fis diag)", "fis_withheld", "d"),
+            ("estimates received (estimate_stamped)", "estimates_received", "d")]
+    for label, key, fmt in rows:
+        w(f"{label:44}" + "".join(f"{_f(r['hops'].get(key), fmt):>14}" for r in results) + "\n")
+    w(f"{'kalman_bank rejections':44}" + "".join(
+        f"{(sum(int(v) for v in r['hops']['kalman_rejected'].values()) if r['hops']['kalman_rejected'] else 0):>14}"
+        for r in results) + "\n")
+
+    w(f"\n== latency IMU stamp -> estimate received (ms) ==\n{'':44}{hdr}\n")
+    for label, key in [("estimates", "n"), ("p50", "p50_ms"), ("p99", "p99_ms"), ("max", "max_ms"),
+                       ("min", "min_ms")]:
+        w(f"{label:44}" + "".join(f"{_f(r['latency'].get(key), 'd' if key == 'n' else '.2f'):>14}"
+                                  for r in results) + "\n")
+    for label, key in [("/clock receipt interval jitter p50", "p50_abs_ms"),
+                       ("/clock receipt interval jitter p99", "p99_abs_ms"),
+                       ("/clock receipt interval jitter max", "max_abs_ms"),
+                       ("sim behind its best pace p50", "lag_p50_ms"), ("sim behind its best pace max", "lag_max_ms")]:
+        w(f"{label:44}" + "".join(f"{_f(r['clock_jitter'].get(key), '.2f'):>14}" for r in results) + "\n")
+    w(f"{'/clock messages received / expected':44}" + "".join(
+        f"{str(r['clock_jitter'].get('clock_msgs')) + '/' + str(r['clock_jitter'].get('clock_expected')):>14}"
+        for r in results) + "\n")
+
+    w("\n== CPU per process over the steady window (share of one core; per message of its input) ==\n")
+    roles = [*NODE_ORDER, "run", "bare_sub", "bare_pub", "bench"]
+    for r in results:
+        win = r["window"]
+        w(f"-- {r['rate']:g} Hz: window {win['sim_s']:.2f} s simulated / {win['wall_s']:.2f} s wall; "
+          f"load average {r['loadavg_before'][0]:.2f} -> {r['loadavg_after'][0]:.2f}\n")
+        w(f"{'process':15}{'core %':>8}{'/sim s %':>9}{'main thr %':>11}{'other thr %':>12}{'us/msg':>9}{'main us/msg':>12}"
+          f"  per message of / busiest other threads\n")
+        for role in roles:
+            d = r["cpu"].get(role)
+            if d is None:
+                continue
+            if "core" not in d:
+                w(f"{role:15}{d.get('note', '')}\n")
+                continue
+            top = ", ".join(f"{k} {100 * v:.1f}" for k, v in list(d["threads_core"].items())[:3])
+            w(f"{role:15}{100 * d['core']:8.1f}{100 * d['per_sim_s']:9.1f}{100 * d['main_core']:11.1f}{100 * (d['core'] - d['main_core']):12.1f}"
+              f"{_f(d.get('per_msg_us'), '.0f'):>9}{_f(d.get('main_per_msg_us'), '.0f'):>12}"
+              f"  {d.get('per_msg_of', '-')} / {top}\n")
+        w(f"{'graph (5 nodes)':15}{100 * r['graph_wall_core']:8.1f}{100 * r['graph_core']:9.1f}\n")
+        b = r["baseline"]
+        w(f"baseline publish(): {_f(b['publish_cpu_us'], '.1f')} us CPU ({_f(b['publish_wall_us'], '.1f')} us wall) "
+          f"per Imu message, bare_pub at {_f(b['bare_pub_rate'], '.0f')} Hz\n")
+
+    w("\n== targets ==\n")
+    for r in results:
+        h = r["hops"]
+        if r["rate"] >= 1000:
+            ok_loss = h["imu_lost_before_kalman"] == 0 and h["kalman_accepted"] == h["imu_published"]
+            w(f"{r['rate']:g} Hz: IMU lost at kalman_bank = {h['imu_lost_before_kalman']} "
+              f"(accepted {h['kalman_accepted']}/{h['imu_published']}): {'MET' if ok_loss else 'MISSED'}; "
+              f"graph CPU {100 * r['graph_core']:.1f} % of one core per simulated second (< 100 %): "
+              f"{'MET' if r['graph_core'] < 1.0 else 'MISSED'}\n")
+        if r["rate"] == 200:
+            p99 = r["latency"].get("p99_ms")
+            w(f"{r['rate']:g} Hz: p99 latency {_f(p99, '.2f')} ms (< 10 ms): "
+              f"{'MET' if p99 is not None and p99 < 10 else 'MISSED'}\n")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rates", type=float, nargs="+", default=[200.0, 1000.0], help="IMU rates [Hz]")
+    ap.add_argument("--duration", type=float, default=30.0, help="simulated seconds per run (speedup 1)")
+    ap.add_argument("--curve", default="C_A", help="rail condition of the run")
+    ap.add_argument("--json", type=Path, default=None, help="also write every figure to this JSON file")
+    ap.add_argument("--profile", type=Path, default=None, help="py-spy raw profiles of each node to this directory")
+    ap.add_argument("--py-spy", default=None, help="py-spy executable (for --profile)")
+    ap.add_argument("--raw", type=Path, default=None, help="save the (wall, clock) and estimate pairs as .npz here")
+    args = ap.parse_args()
+    raw = os.environ.get("ROS_DOMAIN_ID", "").strip()
+    domain = int(raw) if raw else 171
+    print(f"bench_graph: {', '.join(f'{r:g}' for r in args.rates)} Hz IMU, {args.duration:g} s each, curve "
+          f"{args.curve}, ROS_DOMAIN_ID={domain}, {os.cpu_count()} CPUs", flush=True)
+    results = []
+    with tempfile.TemporaryDirectory(prefix="bench_graph_") as tmp:
+        for rate in args.rates:
+            res = run_once(rate, args.duration, domain, args.curve, Path(tmp), profile_dir=args.profile,
+                           py_spy=args.py_spy, raw_dir=args.raw)
+            results.append(res)
+            print(f"  {rate:g} Hz done: run exit {res['run_returncode']}", flush=True)
+            if res["run_returncode"] != 0:
+                print("\n".join(res["run_output_tail"]), flush=True)
+    print_report(results)
+    if args.json is not None:
+        args.json.write_text(json.dumps(results, indent=1, default=str), encoding="utf-8")
+    return 0 if all(r["run_returncode"] == 0 for r in results) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
