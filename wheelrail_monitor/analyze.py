@@ -55,12 +55,15 @@ import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any, cast
+from typing import IO, TYPE_CHECKING, Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
 
-from wheelrail_monitor.errors import BagError, WheelrailError
+from wheelrail_monitor.errors import BagError
+
+if TYPE_CHECKING:
+    from wheelrail_monitor.pipeline import BatchResult, EstimatorConfig
 
 __all__ = [
     "TOPIC_IMU", "TOPIC_SPEED", "TOPIC_TORQUE", "TOPIC_TORQUE_CMD", "TOPIC_TRUTH", "TOPIC_ESTIMATE",
@@ -696,7 +699,8 @@ def default_out_dir(bag: str | os.PathLike[str]) -> Path:
     return p.with_name(p.name + "_analysis")
 
 
-def _estimate(a: BagArrays, *, config: Any | None = None) -> tuple[Any, list[tuple[float, float]]]:
+def _estimate(a: BagArrays, *, config: EstimatorConfig | None = None
+              ) -> tuple[BatchResult, list[tuple[float, float]]]:
     """estimate_batch over every gap-free run of samples; returns (concatenated result, gaps)."""
     from wheelrail_monitor.imu import ImuModel
     from wheelrail_monitor.params import load_params
