@@ -151,6 +151,11 @@ def main() -> None:
     print(f"  wall {', '.join(f'{w:.3f}' for w in walls)} s -> best {best:.3f} s, median {med:.3f} s")
     print(f"  simulated seconds per wall second: {args.duration / best:.0f}x (best), "
           f"{args.duration / med:.0f}x (median); target >= 1000x")
+    inproc = [py, "-c", "import sys; from wheelrail_monitor.analyze import analyze; "
+              f"analyze({str(bag)!r}, {str(out)!r}, force=True, plot_process=False, stream=open('/dev/null', 'w'))"]
+    walls_ip = [_wall(inproc) for _ in range(args.repeat)]
+    print(f"  the same with the plot drawn in-process (analyze(plot_process=False)): best {min(walls_ip):.3f} s "
+          f"({args.duration / min(walls_ip):.0f}x), median {statistics.median(walls_ip):.3f} s")
     cmd_s = [py, "-m", "wheelrail_monitor", "analyze", str(short), "--out", str(work / "short_out"), "--force"]
     best_s = min(_wall(cmd_s) for _ in range(args.repeat))
     slope = (best - best_s) / (args.duration - short_duration)
@@ -165,7 +170,8 @@ def main() -> None:
     imports = min(_wall([py, "-c", "import numpy, mcap.reader, zstandard, matplotlib; matplotlib.use('Agg'); "
                          "import matplotlib.pyplot; import wheelrail_monitor.analyze, wheelrail_monitor.pipeline"])
                   for _ in range(3))
-    runs = [analyze(bag, out, force=True, stream=open(os.devnull, "w")) for _ in range(args.repeat + 1)][1:]
+    runs = [analyze(bag, out, force=True, stream=open(os.devnull, "w"), plot_process=False)
+            for _ in range(args.repeat + 1)][1:]
     res = runs[0]
     tm = {k: min(r.timings[k] for r in runs) for k in res.timings}  # best of the warm runs
     a = res.arrays
@@ -227,7 +233,7 @@ def main() -> None:
     line("  of which load_fis (YAML)", t_loadfis)
     line("  of which FuzzyEngine.evaluate_batch", t_fis, f"{t_fis / len(r) * 1e6:.1f} us/estimate")
     line("csv", tm["csv"])
-    line("plot (matplotlib Agg, PNG)", tm["plot"])
+    line("plot (matplotlib Agg, PNG; in-process, warm)", tm["plot"])
     print("reading alternatives, for comparison:")
     scale = n_msgs_wanted / n_raw
     line("mcap iterator, wanted topics (BagReader)", (c6 - c5) * scale, f"extrapolated from the first 60 s: "

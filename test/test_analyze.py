@@ -74,7 +74,7 @@ def _run_cli(*args: str) -> subprocess.CompletedProcess[str]:
 def test_reproduces_lockstep(bag: Path, lockstep: tuple[LockstepResult, list[tuple[float, ...]]],
                              tmp_path: Path) -> None:
     res, _ = lockstep
-    r = analyze(bag, tmp_path / "out", stream=open(os.devnull, "w"))
+    r = analyze(bag, tmp_path / "out", stream=open(os.devnull, "w"), plot_process=False)
     assert len(r.t) == len(res.t) == 280
     assert_allclose(r.t, res.t, rtol=0, atol=1e-12)
     assert_array_equal(r.valid, res.valid)
@@ -118,7 +118,7 @@ def test_outputs_exist_and_parse(bag: Path, lockstep: tuple[LockstepResult, list
 
     res, _ = lockstep
     out = tmp_path / "o"
-    r = analyze(bag, out, stream=open(os.devnull, "w"))
+    r = analyze(bag, out, stream=open(os.devnull, "w"))  # the PNG drawn by the child process
     with open(out / "estimate.csv", newline="") as fh:
         table = list(csv.reader(fh))
     assert tuple(table[0]) == CSV_COLUMNS
@@ -134,7 +134,7 @@ def test_outputs_exist_and_parse(bag: Path, lockstep: tuple[LockstepResult, list
 
 
 def test_summary_names_segments(bag: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    r = analyze(bag, tmp_path / "o")
+    r = analyze(bag, tmp_path / "o", plot_process=False)
     printed = capsys.readouterr().out
     assert printed.strip() == r.summary
     assert [s.curve for s in r.segments] == ["C_A", "C_C"]
@@ -151,10 +151,10 @@ def test_summary_names_segments(bag: Path, tmp_path: Path, capsys: pytest.Captur
 
 def test_refuses_to_overwrite_without_force(bag: Path, tmp_path: Path) -> None:
     out = tmp_path / "o"
-    analyze(bag, out, stream=open(os.devnull, "w"))
+    analyze(bag, out, stream=open(os.devnull, "w"), plot_process=False)
     (out / "estimate.csv").write_text("mine\n")
     with pytest.raises(BagError, match="estimate.csv: already exists"):
-        analyze(bag, out, stream=open(os.devnull, "w"))
+        analyze(bag, out, stream=open(os.devnull, "w"), plot_process=False)
     assert (out / "estimate.csv").read_text() == "mine\n"
     p = _run_cli(str(bag), "--out", str(out))
     assert p.returncode == 2
@@ -167,8 +167,18 @@ def test_refuses_to_overwrite_without_force(bag: Path, tmp_path: Path) -> None:
     other.mkdir()
     (other / "estimate.png").write_bytes(b"not mine to replace")
     with pytest.raises(BagError, match="estimate.png: already exists"):
-        analyze(bag, other, stream=open(os.devnull, "w"))
+        analyze(bag, other, stream=open(os.devnull, "w"), plot_process=False)
     assert sorted(x.name for x in other.iterdir()) == ["estimate.png"]
+
+
+@pytest.mark.parametrize("plot_process", [True, False])
+def test_plot_error_is_one_line_naming_the_file(bag: Path, tmp_path: Path, plot_process: bool) -> None:
+    out = tmp_path / "o"
+    (out / "estimate.png").mkdir(parents=True)  # with --force: replaced, but a directory cannot be
+    with pytest.raises(BagError) as ei:
+        analyze(bag, out, force=True, stream=open(os.devnull, "w"), plot_process=plot_process)
+    msg = str(ei.value)
+    assert msg.startswith(str(out / "estimate.png")) and "\n" not in msg and "cannot write" in msg
 
 
 def test_bare_mcap_and_default_out_dir(bag: Path, lockstep: tuple[LockstepResult, list[tuple[float, ...]]],
@@ -178,7 +188,7 @@ def test_bare_mcap_and_default_out_dir(bag: Path, lockstep: tuple[LockstepResult
     mcap.write_bytes((bag / "run1_0.mcap").read_bytes())
     assert default_out_dir(mcap) == tmp_path / "copy_analysis"
     assert default_out_dir(bag) == bag.parent / "run1_analysis"
-    r = analyze(mcap, stream=open(os.devnull, "w"))
+    r = analyze(mcap, stream=open(os.devnull, "w"), plot_process=False)
     assert r.out_dir == tmp_path / "copy_analysis" and r.csv_path.is_file()
     assert_allclose(r.estimate, res.adhesion, rtol=0, atol=ATOL, equal_nan=True)
 
@@ -186,7 +196,7 @@ def test_bare_mcap_and_default_out_dir(bag: Path, lockstep: tuple[LockstepResult
 def test_without_speed_uses_30_m_s(lockstep: tuple[LockstepResult, list[tuple[float, ...]]], tmp_path: Path) -> None:
     _, rows = lockstep
     d = write_sample_bag(tmp_path / "nospeed", rows, rate=RATE, topics=[t for t in ALL if t != TOPIC_SPEED])
-    r = analyze(d, tmp_path / "o", stream=open(os.devnull, "w"))
+    r = analyze(d, tmp_path / "o", stream=open(os.devnull, "w"), plot_process=False)
     assert_array_equal(r.arrays.speed, np.full(len(rows), DEFAULT_SPEED))
     assert "speed: default 30 m/s (no /vehicle/speed in the bag)" in r.summary
     a = np.array([x[:5] for x in rows]).T
@@ -202,7 +212,7 @@ def test_truth_by_log_time_in_bursts(lockstep: tuple[LockstepResult, list[tuple[
     Taken after publication (ceil) that is exact; stamped with a lagging clock (floor) within 50 ms."""
     res, rows = lockstep
     d = write_sample_bag(tmp_path / "burst", rows, rate=RATE, log_quantum_ns=100_000_000, log_ceil=ceil)
-    r = analyze(d, tmp_path / "o", stream=open(os.devnull, "w"))
+    r = analyze(d, tmp_path / "o", stream=open(os.devnull, "w"), plot_process=False)
     assert_allclose(r.estimate, res.adhesion, rtol=0, atol=ATOL, equal_nan=True)  # stamped inputs unaffected
     assert [s.curve for s in r.segments] == ["C_A", "C_C"]
     assert abs(r.segments[1].start - 7.0) <= tol + 1e-9
@@ -261,7 +271,7 @@ def test_torque_cmd_by_log_time(lockstep: tuple[LockstepResult, list[tuple[float
 def test_without_any_torque_warns(lockstep: tuple[LockstepResult, list[tuple[float, ...]]], tmp_path: Path) -> None:
     _, rows = lockstep
     d = write_sample_bag(tmp_path / "notq", rows[:400], rate=RATE, topics=(TOPIC_IMU, TOPIC_SPEED))
-    r = analyze(d, tmp_path / "o", stream=open(os.devnull, "w"))
+    r = analyze(d, tmp_path / "o", stream=open(os.devnull, "w"), plot_process=False)
     assert_array_equal(r.arrays.torque, np.zeros(400))
     assert "WARNING: no /traction/torque or /traction/torque_cmd" in r.summary
     assert r.truth is None and "truth" not in r.csv_path.read_text().splitlines()[0]
@@ -303,7 +313,7 @@ def test_bad_imu_samples_dropped_and_gap_restarts(tmp_path: Path) -> None:
     assert "1 IMU sample(s) recorded out of stamp order: used in stamp order" in a.notes
     k = int(np.searchsorted(a.t, rows[501][0]))
     assert a.yaw_rate[k] == rows[501][1] and a.yaw_rate[k + 1] == rows[500][1]
-    r = analyze(d, tmp_path / "o", stream=open(os.devnull, "w"))
+    r = analyze(d, tmp_path / "o", stream=open(os.devnull, "w"), plot_process=False)
     assert "gaps (estimator restarted): 1" in r.summary and "dropped IMU samples" in r.summary
     cut = int(np.searchsorted(a.t, rows[600][0] - 1e-9))
     p, imu = load_params(), ImuModel(rate=RATE)
@@ -374,11 +384,12 @@ def test_progress_bar_only_on_a_terminal_for_long_bags(tmp_path: Path) -> None:
     master, slave = pty.openpty()
     try:
         with open(slave, "w", closefd=False) as tty:
-            analyze(long_bag, tmp_path / "o1", stream=open(os.devnull, "w"), progress_stream=tty)
+            quiet = {"stream": open(os.devnull, "w"), "plot_process": False}
+            analyze(long_bag, tmp_path / "o1", progress_stream=tty, **quiet)
             os.set_blocking(master, False)
             shown = os.read(master, 65536).decode()
-            analyze(short_bag, tmp_path / "o2", stream=open(os.devnull, "w"), progress_stream=tty)
-            analyze(long_bag, tmp_path / "o3", stream=open(os.devnull, "w"), progress_stream=tty, progress=False)
+            analyze(short_bag, tmp_path / "o2", progress_stream=tty, **quiet)
+            analyze(long_bag, tmp_path / "o3", progress_stream=tty, progress=False, **quiet)
             try:
                 more = os.read(master, 65536).decode()
             except BlockingIOError:
@@ -389,5 +400,5 @@ def test_progress_bar_only_on_a_terminal_for_long_bags(tmp_path: Path) -> None:
     assert "analyze: reading" in shown and "100 %" in shown and "estimating" in shown
     assert more == ""
     pipe = io.StringIO()
-    analyze(long_bag, tmp_path / "o4", stream=open(os.devnull, "w"), progress_stream=pipe)
+    analyze(long_bag, tmp_path / "o4", progress_stream=pipe, stream=open(os.devnull, "w"), plot_process=False)
     assert pipe.getvalue() == ""

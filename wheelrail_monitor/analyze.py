@@ -889,6 +889,74 @@ def _plot(path: Path, *, t: F64, est: F64, valid: NDArray[np.bool_], truth: F64 
         raise BagError(f"{path}: cannot write ({exc.strerror})") from None
 
 
+_WORKER_CODE = "from wheelrail_monitor.analyze import _plot_worker; raise SystemExit(_plot_worker())"
+
+
+def _plot_worker() -> int:
+    """Child process: import matplotlib at once, then plot what the parent sends (pickled kwargs)."""
+    import pickle
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: F401 - the slow import, early
+    from matplotlib.figure import Figure  # noqa: F401
+
+    try:
+        kwargs = pickle.load(sys.stdin.buffer)
+    except EOFError:  # the parent gave up (bag error, Ctrl-C)
+        return 0
+    try:
+        _plot(**kwargs)
+    except BagError as exc:
+        sys.stderr.write(f"{exc}\n")
+        return 2
+    except Exception as exc:  # noqa: BLE001 - reported by the parent as one line
+        text = (str(exc).strip().splitlines() or [""])[0]
+        sys.stderr.write(f"{kwargs['path']}: cannot plot ({type(exc).__name__}: {text})\n")
+        return 1
+    return 0
+
+
+class _PlotWorker:
+    """The plot in a child process, started first, so that importing matplotlib (about 0.4 s)
+    overlaps reading and estimating on another core. Falls back to plotting in-process when
+    the child cannot be started."""
+
+    def __init__(self) -> None:
+        import subprocess
+
+        env = dict(os.environ)
+        root = str(Path(__file__).resolve().parents[1])
+        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        try:
+            self.proc: Any = subprocess.Popen([sys.executable, "-c", _WORKER_CODE], stdin=subprocess.PIPE,
+                                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+        except OSError:
+            self.proc = None
+
+    def plot(self, **kwargs: Any) -> None:
+        """Plot (in the child if it runs); raises BagError with the child's one-line message."""
+        import pickle
+
+        if self.proc is None:
+            _plot(**kwargs)
+            return
+        try:
+            _, err = self.proc.communicate(pickle.dumps(kwargs, protocol=pickle.HIGHEST_PROTOCOL))
+        except BrokenPipeError:
+            _, err = b"", b""
+            self.proc.wait()
+        if self.proc.returncode != 0:
+            lines = err.decode(errors="replace").strip().splitlines()
+            line = lines[-1] if lines else f"plot process exited with status {self.proc.returncode}"
+            path = str(kwargs["path"])
+            raise BagError(line if line.startswith(path) else f"{path}: cannot plot ({line})")
+
+    def close(self) -> None:
+        """End the child if it is still running (after an error)."""
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.communicate()
+
+
 class _Progress:
     """A one-line text progress bar on stderr (only when enabled)."""
 
@@ -923,7 +991,7 @@ def _bag_duration(path: Path) -> float:
 
 
 def analyze(path: str | os.PathLike[str], out_dir: str | os.PathLike[str] | None = None, *,
-            force: bool = False, progress: bool = True, fast: bool = True,
+            force: bool = False, progress: bool = True, fast: bool = True, plot_process: bool = True,
             stream: IO[str] | None = None, progress_stream: IO[str] | None = None) -> AnalyzeResult:
     """Run the estimator over a bag; write ``estimate.csv``, ``estimate.png``, ``summary.txt``.
 
@@ -940,6 +1008,9 @@ def analyze(path: str | os.PathLike[str], out_dir: str | os.PathLike[str] | None
         stream is a terminal and the bag lasts more than 30 s.
     fast : bool, keyword-only
         Use the CDR fast path to read (see :func:`load_bag_arrays`).
+    plot_process : bool, keyword-only
+        Draw the PNG in a child process started at once, so that importing matplotlib overlaps
+        the reading and estimation (False: in this process).
     stream : text file, keyword-only
         Where the summary is printed (default stdout; ``None`` for stdout).
 
@@ -971,43 +1042,53 @@ def analyze(path: str | os.PathLike[str], out_dir: str | os.PathLike[str] | None
     bar = _Progress(show, pstream)
     cfg = EstimatorConfig()
     timings: dict[str, float] = {}
-    c0 = time.perf_counter()
+    worker = _PlotWorker() if plot_process else None
     try:
-        a = load_bag_arrays(bag, output_rate=cfg.output_rate, progress=bar, fast=fast)
-        c1 = time.perf_counter()
-        timings["read"] = c1 - c0
-        bar(0.0, "estimating")
-        res, gaps = _estimate(a, config=cfg)
-        bar(1.0, "estimating")
+        c0 = time.perf_counter()
+        try:
+            a = load_bag_arrays(bag, output_rate=cfg.output_rate, progress=bar, fast=fast)
+            c1 = time.perf_counter()
+            timings["read"] = c1 - c0
+            bar(0.0, "estimating")
+            res, gaps = _estimate(a, config=cfg)
+            bar(1.0, "estimating")
+        finally:
+            bar.done()
+        c2 = time.perf_counter()
+        timings["estimate"] = c2 - c1
+        t = res.t
+        truth = a.truth_at(t) if a.has_truth else None
+        live = a.live_at(t, 0.5 / cfg.output_rate) if a.has_live else None
+        est_valid = np.where(res.valid, res.adhesion, np.nan)
+        segs = _segments(a, t, est_valid, truth) if truth is not None else ()
+        text = _summary(a, t, res.adhesion, res.valid, truth, live, segs, gaps, cfg.output_rate)
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise BagError(f"{out}: cannot create ({exc.strerror})") from None
+        cols: dict[str, NDArray[Any]] = {"t": t, "estimate": res.adhesion, "valid": res.valid.astype(int)}
+        if truth is not None:
+            cols["truth"] = truth
+        if live is not None:
+            cols["live_estimate"] = live
+        cols["torque_ratio"] = res.torque_ratio
+        for i in range(res.residuals.shape[1]):
+            cols[f"r{i + 1}"] = res.residuals[:, i]
+        _write_csv(csv_path, cols, force=force)
+        c3 = time.perf_counter()
+        timings["csv"] = c3 - c2
+        plot_args: dict[str, Any] = dict(
+            path=plot_path, t=t, est=res.adhesion, valid=res.valid, truth=truth, live=live, segs=segs,
+            title=f"{a.path.name}: adhesion estimate ({a.rate:g} Hz IMU, {len(t)} estimates)", force=force)
+        if worker is not None:
+            worker.plot(**plot_args)
+        else:
+            _plot(**plot_args)
+        c4 = time.perf_counter()
+        timings["plot"] = c4 - c3
     finally:
-        bar.done()
-    c2 = time.perf_counter()
-    timings["estimate"] = c2 - c1
-    t = res.t
-    truth = a.truth_at(t) if a.has_truth else None
-    live = a.live_at(t, 0.5 / cfg.output_rate) if a.has_live else None
-    est_valid = np.where(res.valid, res.adhesion, np.nan)
-    segs = _segments(a, t, est_valid, truth) if truth is not None else ()
-    text = _summary(a, t, res.adhesion, res.valid, truth, live, segs, gaps, cfg.output_rate)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise BagError(f"{out}: cannot create ({exc.strerror})") from None
-    cols: dict[str, NDArray[Any]] = {"t": t, "estimate": res.adhesion, "valid": res.valid.astype(int)}
-    if truth is not None:
-        cols["truth"] = truth
-    if live is not None:
-        cols["live_estimate"] = live
-    cols["torque_ratio"] = res.torque_ratio
-    for i in range(res.residuals.shape[1]):
-        cols[f"r{i + 1}"] = res.residuals[:, i]
-    _write_csv(csv_path, cols, force=force)
-    c3 = time.perf_counter()
-    timings["csv"] = c3 - c2
-    _plot(plot_path, t=t, est=res.adhesion, valid=res.valid, truth=truth, live=live, segs=segs,
-          title=f"{a.path.name}: adhesion estimate ({a.rate:g} Hz IMU, {len(t)} estimates)", force=force)
-    c4 = time.perf_counter()
-    timings["plot"] = c4 - c3
+        if worker is not None:
+            worker.close()
     text += f"\nwrote: {csv_path}, {plot_path}, {summary_path}"
     try:
         with open(summary_path, "w" if force else "x") as fh:
