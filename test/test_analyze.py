@@ -336,8 +336,13 @@ def _no_imu_bag(tmp_path: Path) -> Path:
     return write_sample_bag(tmp_path / "noimu", _random_rows(50, RATE, seed=2), rate=RATE, topics=(TOPIC_SPEED,))
 
 
-@pytest.mark.parametrize("kind", ["missing", "empty", "random", "corrupt", "truncated", "no_imu", "directory"])
-def test_bad_inputs_exit_2_with_one_line(tmp_path: Path, kind: str) -> None:
+@pytest.mark.parametrize("kind,process", [
+    ("missing", True), ("empty", True), ("random", True), ("no_imu", True),
+    ("corrupt", False), ("truncated", False), ("directory", False)])
+def test_bad_inputs_exit_2_with_one_line(tmp_path: Path, kind: str, process: bool,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    """Through the CLI: a real ``python -m wheelrail_monitor`` process for the main cases,
+    ``cli.main`` in this process for the others (same code path, cheaper)."""
     if kind == "missing":
         target, name = tmp_path / "nothing_here", "nothing_here"
     elif kind == "empty":
@@ -365,14 +370,22 @@ def test_bad_inputs_exit_2_with_one_line(tmp_path: Path, kind: str) -> None:
         target = tmp_path / "plain_dir"
         target.mkdir()
         name = "plain_dir"
-    p = _run_cli(str(target), "--out", str(tmp_path / "out"))
-    assert p.returncode == 2
-    assert p.stdout == ""
-    assert p.stderr.count("\n") == 1 and p.stderr.startswith("wheelrail-monitor analyze: error: ")
-    assert name in p.stderr and "Traceback" not in p.stderr
+    args = [str(target), "--out", str(tmp_path / "out")]
+    if process:
+        p = _run_cli(*args)
+        rc, out, err = p.returncode, p.stdout, p.stderr
+    else:
+        from wheelrail_monitor.cli import main
+
+        rc = main(["analyze", *args])
+        out, err = capsys.readouterr()
+    assert rc == 2
+    assert out == ""
+    assert err.count("\n") == 1 and err.startswith("wheelrail-monitor analyze: error: ")
+    assert name in err and "Traceback" not in err
     assert not (tmp_path / "out" / "estimate.csv").exists()
     if kind == "truncated":
-        assert "truncated MCAP file" in p.stderr and "recover" in p.stderr
+        assert "truncated MCAP file" in err and "recover" in err
 
 
 def test_progress_bar_only_on_a_terminal_for_long_bags(tmp_path: Path) -> None:

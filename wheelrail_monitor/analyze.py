@@ -455,14 +455,14 @@ def _infer_rate(path: Path, stamp_ns: I64, output_rate: float) -> float:
     return float(round(dec) * output_rate)
 
 
-def load_bag_arrays(path: str | os.PathLike[str], *, output_rate: float = 20.0,
+def load_bag_arrays(path: str | os.PathLike[str] | Any, *, output_rate: float = 20.0,
                     progress: Callable[[float], None] | None = None, fast: bool = True) -> BagArrays:
     """Read a bag's sensor, speed, torque, truth and live-estimate topics into arrays.
 
     Parameters
     ----------
-    path : path
-        Bag directory or bare ``.mcap`` file.
+    path : path or BagReader
+        Bag directory or bare ``.mcap`` file (or an open reader of one, left open).
     output_rate : float, keyword-only
         Estimator output rate [Hz]; the IMU rate must be a multiple of it.
     progress : callable, keyword-only
@@ -485,10 +485,15 @@ def load_bag_arrays(path: str | os.PathLike[str], *, output_rate: float = 20.0,
     from wheelrail_monitor.bag import BagReader
 
     prog = progress or (lambda _x: None)
-    with BagReader(path) as reader:
-        bag = reader.path
-        wanted, notes = _check_types(bag, reader.topics)
-        cols = _read_topics(reader, wanted, prog, fast=fast)
+    if isinstance(path, BagReader):
+        bag = path.path
+        wanted, notes = _check_types(bag, path.topics)
+        cols = _read_topics(path, wanted, prog, fast=fast)
+    else:
+        with BagReader(path) as reader:
+            bag = reader.path
+            wanted, notes = _check_types(bag, reader.topics)
+            cols = _read_topics(reader, wanted, prog, fast=fast)
     imu = cols[TOPIC_IMU]
     counts = {t: len(c.log_ns) for t, c in cols.items()}
     if len(imu.log_ns) == 0:
@@ -983,13 +988,6 @@ class _Progress:
             self.stream.flush()
 
 
-def _bag_duration(path: Path) -> float:
-    from wheelrail_monitor.bag import BagReader
-
-    with BagReader(path) as r:
-        return r.duration * 1e-9
-
-
 def analyze(path: str | os.PathLike[str], out_dir: str | os.PathLike[str] | None = None, *,
             force: bool = False, progress: bool = True, fast: bool = True, plot_process: bool = True,
             stream: IO[str] | None = None, progress_stream: IO[str] | None = None) -> AnalyzeResult:
@@ -1035,18 +1033,22 @@ def analyze(path: str | os.PathLike[str], out_dir: str | os.PathLike[str] | None
         for f in (csv_path, plot_path, summary_path):
             if f.exists():
                 raise BagError(f"{f}: already exists (use --force to overwrite)")
+    from wheelrail_monitor.bag import BagReader
+
     pstream = progress_stream or sys.stderr
-    show = False
-    if progress and getattr(pstream, "isatty", lambda: False)():
-        show = _bag_duration(bag) > PROGRESS_MIN_DURATION if bag.exists() else False
-    bar = _Progress(show, pstream)
     cfg = EstimatorConfig()
     timings: dict[str, float] = {}
-    worker = _PlotWorker() if plot_process else None
+    c0 = time.perf_counter()
+    reader = BagReader(bag)  # unreadable bags and bags without IMU fail here, before the plot process
+    worker = None
     try:
-        c0 = time.perf_counter()
+        _check_types(reader.path, reader.topics)
+        show = bool(progress and getattr(pstream, "isatty", lambda: False)()
+                    and reader.duration * 1e-9 > PROGRESS_MIN_DURATION)
+        bar = _Progress(show, pstream)
+        worker = _PlotWorker() if plot_process else None
         try:
-            a = load_bag_arrays(bag, output_rate=cfg.output_rate, progress=bar, fast=fast)
+            a = load_bag_arrays(reader, output_rate=cfg.output_rate, progress=bar, fast=fast)
             c1 = time.perf_counter()
             timings["read"] = c1 - c0
             bar(0.0, "estimating")
@@ -1087,6 +1089,7 @@ def analyze(path: str | os.PathLike[str], out_dir: str | os.PathLike[str] | None
         c4 = time.perf_counter()
         timings["plot"] = c4 - c3
     finally:
+        reader.close()
         if worker is not None:
             worker.close()
     text += f"\nwrote: {csv_path}, {plot_path}, {summary_path}"
