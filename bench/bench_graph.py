@@ -65,6 +65,7 @@ import tempfile
 import threading
 import time
 from collections import defaultdict
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -75,6 +76,7 @@ import yaml
 ROOT = Path(__file__).resolve().parent.parent
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 EST_RATE = 20.0
+PROBE_SPAN = 10.0
 NODE_ORDER = ("wheelset_sim", "kalman_bank", "residual_rms", "fis_estimator", "traction_pi")
 
 BARE_SUB = r"""
@@ -146,6 +148,88 @@ node.destroy_node()
 rclpy.try_shutdown()
 """
 
+PROBE = r"""
+import json, sys, time, rclpy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.clock import Clock, ClockType
+from sensor_msgs.msg import Imu
+mode, rate, warm, span = sys.argv[1], float(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4])
+rclpy.init()
+node = rclpy.create_node("bench_probe_" + mode.replace("-", "_"))
+qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=500, reliability=ReliabilityPolicy.BEST_EFFORT,
+                 durability=DurabilityPolicy.VOLATILE)
+if mode.endswith("-ev"):
+    from rclpy.experimental import EventsExecutor
+    ex = EventsExecutor()
+else:
+    from rclpy.executors import SingleThreadedExecutor
+    ex = SingleThreadedExecutor()
+ex.add_node(node)
+n = 0
+if mode == "pub":
+    pub = node.create_publisher(Imu, "/bench/probe_imu", qos)
+    m = Imu()
+    m.header.frame_id = "wheelset_imu"
+    m.orientation_covariance[0] = -1.0
+    t_end = time.monotonic() + 30
+    while pub.get_subscription_count() < int(sys.argv[5]) and time.monotonic() < t_end:
+        time.sleep(0.05)
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < warm + span + 3.0:
+        target = t0 + (n + 1) / rate
+        d = target - time.monotonic()
+        if d > 0:
+            time.sleep(d)
+        ns = time.time_ns()
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(ns, 1_000_000_000)
+        pub.publish(m)
+        n += 1
+    print(json.dumps({"mode": mode, "count": n}), flush=True)
+    sys.exit(0)
+def count(_m=None):
+    global n
+    n += 1
+if mode.startswith("sub-raw"):
+    node.create_subscription(Imu, "/bench/probe_imu", count, qos, raw=True)
+elif mode.startswith("sub"):
+    node.create_subscription(Imu, "/bench/probe_imu", count, qos)
+elif mode.startswith("drain"):
+    io = rclpy.create_node(node.get_name() + "_io", start_parameter_services=False, enable_rosout=False)
+    sub = io.create_subscription(Imu, "/bench/probe_imu", lambda _m: None, qos)
+    take = sub.handle.take_message
+    def drain():
+        global n
+        while take(Imu, False) is not None:
+            n += 1
+    node.create_timer(0.010 if mode.startswith("drain10") else 0.002, drain,
+                      clock=Clock(clock_type=ClockType.STEADY_TIME))
+elif mode.startswith("timer"):
+    node.create_timer(0.001, count, clock=Clock(clock_type=ClockType.STEADY_TIME))
+def spin_for(sec):
+    end = time.monotonic() + sec
+    while time.monotonic() < end:
+        ex.spin_once(timeout_sec=0.05)
+t_end = time.monotonic() + 40
+while n == 0 and time.monotonic() < t_end:
+    spin_for(0.05)
+spin_for(warm)
+c0, p0, w0 = n, time.process_time(), time.monotonic()
+spin_for(span)
+c1, p1, w1 = n, time.process_time(), time.monotonic()
+print(json.dumps({"mode": mode, "count": c1 - c0, "cpu_s": p1 - p0, "wall_s": w1 - w0}), flush=True)
+"""
+
+PROBE_MODES = {  # mode: what it measures
+    "sub-st": "subscription callback per message, SingleThreadedExecutor (the bare_sub baseline)",
+    "sub-ev": "subscription callback per message, rclpy.experimental.EventsExecutor",
+    "sub-raw-st": "as sub-st, raw=True (serialized bytes: no conversion to a Python Imu)",
+    "drain-st": "2 ms timer draining a never-spun subscription (kalman_bank's pattern), SingleThreadedExecutor",
+    "drain-ev": "as drain-st, EventsExecutor",
+    "drain10-st": "as drain-st with a 10 ms timer",
+    "timer-st": "1 ms timer, empty callback (wheelset_sim's tick), SingleThreadedExecutor",
+    "timer-ev": "as timer-st, EventsExecutor",
+}
+
 
 # ---------------------------------------------------------------------------- /proc
 def _stat(path: str) -> tuple[str, list[bytes]] | None:
@@ -156,6 +240,18 @@ def _stat(path: str) -> tuple[str, list[bytes]] | None:
         return None
     i, j = raw.find(b"("), raw.rfind(b")")
     return raw[i + 1:j].decode("utf-8", "replace"), raw[j + 2:].split()
+
+
+def cpu_pressure_total() -> float | None:
+    """Seconds some runnable task waited for a CPU (``/proc/pressure/cpu`` "some" total), if available."""
+    try:
+        with open("/proc/pressure/cpu") as fh:
+            for line in fh:
+                if line.startswith("some"):
+                    return int(line.rsplit("total=", 1)[1]) * 1e-6
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
 
 
 def _ticks(rest: list[bytes]) -> int:
@@ -214,6 +310,8 @@ class Observations:
     estimates: list[tuple[float, float]] = field(default_factory=list)    # (wall, stamp)
     residual_stamps: list[float] = field(default_factory=list)
     residual_batches: int = 0
+    residual_walls: list[tuple[float, float]] = field(default_factory=list)  # (wall, last stamp)
+    rms_walls: list[tuple[float, float]] = field(default_factory=list)       # (wall, t)
     rms: list[tuple[float, bool]] = field(default_factory=list)           # (t, full)
     diag: dict[str, dict[str, str]] = field(default_factory=dict)         # status name -> values
     clock_now: float = -1.0
@@ -278,12 +376,18 @@ class BenchNode:
     def _on_residuals(self, msg: Any) -> None:
         d = np.asarray(msg.data, dtype=float)
         w = msg.layout.dim[1].size if len(msg.layout.dim) > 1 else 5
+        wall = time.monotonic()
         self.obs.residual_batches += 1
-        self.obs.residual_stamps.extend(d.reshape(-1, w)[:, 0].tolist())
+        stamps = d.reshape(-1, w)[:, 0].tolist()
+        self.obs.residual_stamps.extend(stamps)
+        if stamps:
+            self.obs.residual_walls.append((wall, stamps[-1]))
 
     def _on_rms(self, msg: Any) -> None:
+        wall = time.monotonic()
         d = list(msg.data)
         self.obs.rms.append((d[0], d[-1] > 0.5))
+        self.obs.rms_walls.append((wall, d[0]))
 
     def _on_diag(self, msg: Any) -> None:
         for st in msg.status:
@@ -343,6 +447,7 @@ def _stop(p: subprocess.Popen[bytes], timeout: float = 10.0) -> None:
 
 
 def run_once(rate: float, duration: float, domain: int, curve: str, tmp: Path, *,
+             extra_params: Sequence[Path] = (),
              profile_dir: Path | None = None, py_spy: str | None = None, raw_dir: Path | None = None
              ) -> dict[str, Any]:
     """One benchmark run at IMU rate ``rate``; returns every figure (see module docstring)."""
@@ -357,7 +462,8 @@ def run_once(rate: float, duration: float, domain: int, curve: str, tmp: Path, *
     bench = BenchNode(domain)
     bare_sub = _start([sys.executable, "-c", BARE_SUB], env, tmp / f"bare_sub_{rate:g}.out")
     bare_pub = _start([sys.executable, "-c", BARE_PUB, str(rate)], env, tmp / f"bare_pub_{rate:g}.out")
-    run_cmd = [sys.executable, "-m", "wheelrail_monitor", "run", "--params", str(params_file), "--curve", curve,
+    run_cmd = [sys.executable, "-m", "wheelrail_monitor", "run", "--params", str(params_file),
+               *[x for f in extra_params for x in ("--params", str(f))], "--curve", curve,
                "--duration", f"{duration:g}", "--speedup", "1", "--quiet"]
     load0 = os.getloadavg()
     run = _start(run_cmd, env, tmp / f"run_{rate:g}.out")
@@ -380,6 +486,7 @@ def run_once(rate: float, duration: float, domain: int, curve: str, tmp: Path, *
                 s = sample_process(pid)
                 if s is not None:
                     snap[role] = (pid, s)
+            snap["_psi"] = (0, ProcSample(int(1e6 * (cpu_pressure_total() or 0.0)), {}))
             samples.append((now, clk, snap))
             if profile_dir is not None and py_spy and not profiles and clk >= 2.0:
                 profile_dir.mkdir(parents=True, exist_ok=True)
@@ -410,6 +517,8 @@ def run_once(rate: float, duration: float, domain: int, curve: str, tmp: Path, *
     sub_res = json.loads(out_sub[-1]) if out_sub and out_sub[-1].startswith("{") else {}
     if raw_dir is not None:
         raw_dir.mkdir(parents=True, exist_ok=True)
+        for name in (f"run_{rate:g}.out", f"bare_sub_{rate:g}.out", f"bare_pub_{rate:g}.out"):
+            (raw_dir / name).write_bytes((tmp / name).read_bytes())
         np.savez(raw_dir / f"graph_{rate:g}Hz.npz", clock=np.asarray(bench.obs.clock),
                  estimates=np.asarray(bench.obs.estimates), residual_stamps=np.asarray(bench.obs.residual_stamps))
     return analyse(rate, duration, bench.obs, samples, pub_res, sub_res, run.returncode, load0, load1,
@@ -439,6 +548,25 @@ def _thread_split(a: ProcSample, b: ProcSample, pid: int) -> tuple[float, dict[s
     return main, dict(other)
 
 
+def _lat_stats(lat: Any) -> dict[str, Any]:
+    if not lat.size:
+        return {"n": 0}
+    return {"n": int(lat.size), "p50_ms": 1e3 * float(np.percentile(lat, 50)),
+            "p99_ms": 1e3 * float(np.percentile(lat, 99)), "max_ms": 1e3 * float(np.max(lat)),
+            "min_ms": 1e3 * float(np.min(lat))}
+
+
+def _blocks(idx: Any) -> list[tuple[int, int]]:
+    """Runs of consecutive sample indices as (first, length)."""
+    out: list[tuple[int, int]] = []
+    for k in idx.tolist():
+        if out and k == out[-1][0] + out[-1][1]:
+            out[-1] = (out[-1][0], out[-1][1] + 1)
+        else:
+            out.append((k, 1))
+    return out
+
+
 def analyse(rate: float, duration: float, obs: Observations, samples: list[Any], pub_res: dict[str, Any],
             sub_res: dict[str, Any], run_rc: int | None, load0: tuple[float, ...], load1: tuple[float, ...],
             run_out: str) -> dict[str, Any]:
@@ -457,8 +585,13 @@ def analyse(rate: float, duration: float, obs: Observations, samples: list[Any],
         "bare_sub": (n_imu, "IMU message"),
         "bare_pub": (wall * rate, "IMU message published (incl. pacing loop)"),
     }
+    psi = None
+    if "_psi" in first[2] and "_psi" in last[2] and last[2]["_psi"][1].total > 0:
+        psi = (last[2]["_psi"][1].total - first[2]["_psi"][1].total) * 1e-6 / wall
     cpu: dict[str, dict[str, Any]] = {}
     for role in first[2]:
+        if role.startswith("_"):
+            continue
         if role not in last[2]:
             continue
         pid_a, sa = first[2][role]
@@ -503,6 +636,7 @@ def analyse(rate: float, duration: float, obs: Observations, samples: list[Any],
         "residual_unique_stamps": int(uniq.size),
         "imu_lost_before_kalman": int(missing.size),
         "first_missing": [int(x) for x in missing[:10]],
+        "missing_blocks": _blocks(missing),
         "residual_batches": obs.residual_batches,
         "residual_batches_expected": len(obs.residual_stamps) / dec,
         "rms_messages": len(obs.rms),
@@ -517,8 +651,18 @@ def analyse(rate: float, duration: float, obs: Observations, samples: list[Any],
     ck = np.asarray(obs.clock, dtype=float)
     ck = ck[np.concatenate([[True], np.diff(ck[:, 1]) > 0])] if len(ck) else ck  # increasing clock only
     est = np.asarray(obs.estimates, dtype=float).reshape(-1, 2)
-    sel = (est[:, 1] >= ck[0, 1]) & (est[:, 1] <= ck[-1, 1]) if len(ck) > 1 else np.zeros(len(est), bool)
+    # Estimates of the steady window only: the last IMU sample of the scenario has no speed
+    # message after it, so kalman_bank holds it for speed_wait (0.2 s) -- an end effect.
+    lo, hi = max(c_a, float(ck[0, 1])) if len(ck) else c_a, min(c_b, float(ck[-1, 1])) if len(ck) else c_b
+    sel = (est[:, 1] >= lo) & (est[:, 1] <= hi) if len(ck) > 1 else np.zeros(len(est), bool)
     lat = est[sel, 0] - np.interp(est[sel, 1], ck[:, 1], ck[:, 0])
+    # Simulator stalls: /clock receipt gaps longer than 30 ms (3 periods): the simulator waited,
+    # e.g. for a torque reply (it re-sends the request after 0.1 s).
+    gaps = ck[1:, 1][np.diff(ck[:, 0]) > 0.03] if len(ck) > 1 else np.zeros(0)
+    slow = est[sel, 1][lat > 0.010]
+    near = int(sum(1 for t in slow if gaps.size and np.min(np.abs(gaps - t)) <= 0.25))
+    stalls = {"clock_gaps_over_30ms": int(gaps.size), "estimates_over_10ms": int(slow.size),
+              "of_them_within_0.25s_of_a_gap": near}
     win = (ck[:, 1] >= c_a) & (ck[:, 1] <= c_b)
     if win.sum() > 2:
         # Interpolation error is bounded by how unevenly the /clock messages arrive: the
@@ -532,9 +676,13 @@ def analyse(rate: float, duration: float, obs: Observations, samples: list[Any],
                   "clock_msgs": int(len(ck)), "clock_expected": int(round(duration * 100))}
     else:
         jitter = {}
-    latency = ({"n": int(lat.size), "p50_ms": 1e3 * float(np.percentile(lat, 50)),
-                "p99_ms": 1e3 * float(np.percentile(lat, 99)), "max_ms": 1e3 * float(np.max(lat)),
-                "min_ms": 1e3 * float(np.min(lat))} if lat.size else {"n": 0})
+    latency = _lat_stats(lat)
+    hop_latency = {}
+    for name, pairs in (("residuals", obs.residual_walls), ("residual_rms", obs.rms_walls)):
+        a = np.asarray(pairs, dtype=float).reshape(-1, 2)
+        ok = (a[:, 1] >= lo) & (a[:, 1] <= hi) if len(ck) > 1 else np.zeros(len(a), bool)
+        hop_latency[name] = _lat_stats(a[ok, 0] - np.interp(a[ok, 1], ck[:, 1], ck[:, 0]))
+    hop_latency["estimate"] = latency
     baseline = {
         "publish_cpu_us": 1e6 * pub_res["publish_cpu_s"] / pub_res["published"] if pub_res.get("published") else None,
         "publish_wall_us": 1e6 * pub_res["publish_wall_s"] / pub_res["published"] if pub_res.get("published") else None,
@@ -543,8 +691,119 @@ def analyse(rate: float, duration: float, obs: Observations, samples: list[Any],
     }
     return {"rate": rate, "duration": duration, "decimation": dec, "window": {"wall_s": wall, "sim_s": sim_s},
             "run_returncode": run_rc, "loadavg_before": load0, "loadavg_after": load1, "cpu": cpu,
-            "graph_core": graph_core, "graph_wall_core": graph_wall_core, "hops": hops, "latency": latency, "clock_jitter": jitter,
+            "graph_core": graph_core, "graph_wall_core": graph_wall_core, "hops": hops, "latency": latency, "hop_latency": hop_latency, "stalls": stalls,
+            "cpu_pressure_some": psi, "clock_jitter": jitter,
             "baseline": baseline, "run_output_tail": run_out.strip().splitlines()[-6:]}
+
+
+def run_probes(rate: float, domain: int, *, warm: float = 2.0, span: float = 10.0) -> dict[str, Any]:
+    """The executor comparison: one Imu publisher at ``rate`` and one process per probe mode."""
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(domain)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env.get("ROS_AUTOMATIC_DISCOVERY_RANGE") or "LOCALHOST"
+    subs = [m for m in PROBE_MODES if not m.startswith("timer")]
+    procs = {m: subprocess.Popen([sys.executable, "-c", PROBE, m, str(rate), str(warm), str(span)], env=env,
+                                 stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, start_new_session=True)
+             for m in PROBE_MODES}
+    procs["pub"] = subprocess.Popen([sys.executable, "-c", PROBE, "pub", str(rate), str(warm), str(span), str(len(subs))],
+                                    env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, start_new_session=True)
+    out: dict[str, Any] = {}
+    try:
+        for m, p in procs.items():
+            try:
+                text, _ = p.communicate(timeout=90)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                text, _ = p.communicate()
+            lines = text.decode(errors="replace").strip().splitlines()
+            out[m] = json.loads(lines[-1]) if lines and lines[-1].startswith("{") else {"error": f"exit {p.returncode}"}
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+    return out
+
+
+def print_probes(rate: float, res: dict[str, Any], out: Any = sys.stdout) -> None:
+    w = out.write
+    w(f"\n== executor comparison: one sensor_msgs/Imu publisher at {rate:g} Hz, one process per probe, "
+      f"{PROBE_SPAN:g} s ==\n")
+    w(f"{'probe':12}{'events':>8}{'per s':>8}{'core %':>8}{'us/event':>10}  what\n")
+    for m, what in PROBE_MODES.items():
+        r = res.get(m, {})
+        if "cpu_s" not in r:
+            w(f"{m:12}  {r.get('error', 'no result')}\n")
+            continue
+        per = 1e6 * r["cpu_s"] / r["count"] if r["count"] else float("nan")
+        w(f"{m:12}{r['count']:8d}{r['count'] / r['wall_s']:8.0f}{100 * r['cpu_s'] / r['wall_s']:8.1f}{per:10.0f}  {what}\n")
+
+
+# ---------------------------------------------------------------------------- py-spy profiles
+_IDLE = ("pthread_cond_timedwait", "pthread_cond_wait", "epoll_wait", "clock_nanosleep", "nanosleep", "__poll",
+         "select (", "futex")
+PROFILE_CATEGORIES = ("publish", "take + message conversion", "rcl_wait (native, active)", "executor (Python)",
+                      "node code", "other")
+
+
+def _category(frame: str) -> str | None:
+    if "Publisher.publish" in frame or "rcl_publish" in frame:
+        return "publish"
+    if "convert_to_py" in frame or "rcl_take" in frame or "/msg/_" in frame or "convert_from_py" in frame:
+        return "take + message conversion"
+    if "rcl_wait" in frame:
+        return "rcl_wait (native, active)"
+    if "wheelrail_monitor/" in frame and "nodes/common.py" not in frame:
+        return "node code"
+    if "numpy/" in frame or "scipy/" in frame or "skfuzzy/" in frame:
+        return "node code"
+    if "rclpy/" in frame or "contextlib.py" in frame or "inspect.py" in frame:
+        return "executor (Python)"
+    return None
+
+
+def summarise_profile(path: Path) -> dict[str, Any]:
+    """Shares of the active samples of a py-spy raw (collapsed) profile, by what the thread was doing.
+
+    A sample is idle when one of its three innermost frames is a blocking wait; an active
+    sample is put in the category of its innermost frame that has one (``publish`` and the
+    take/conversion of messages before the executor's own Python code).
+    """
+    counts: dict[str, int] = defaultdict(int)
+    idle = 0
+    selfc: dict[str, int] = defaultdict(int)
+    for line in path.read_text(errors="replace").splitlines():
+        stack, _, num = line.rpartition(" ")
+        if not stack or not num.isdigit():
+            continue
+        n = int(num)
+        frames = stack.split(";")
+        if any(k in f for f in frames[-3:] for k in _IDLE):
+            idle += n
+            continue
+        cat = next((c for c in map(_category, reversed(frames)) if c is not None), "other")
+        counts[cat] += n
+        selfc[frames[-1].split(" (")[0] + " (" + frames[-1].rsplit("/", 1)[-1]] += n
+    active = sum(counts.values())
+    return {"samples": active + idle, "active": active,
+            "shares": {c: counts.get(c, 0) / active for c in PROFILE_CATEGORIES} if active else {},
+            "top_self": sorted(((k, v / active) for k, v in selfc.items()), key=lambda x: -x[1])[:6] if active else []}
+
+
+def print_profiles(profile_dir: Path, rates: list[float], out: Any = sys.stdout) -> None:
+    w = out.write
+    w("\n== py-spy --native, 10 s per node at 100 Hz: share of the active samples ==\n")
+    w(f"{'node':22}{'active':>8}" + "".join(f"{c[:13]:>14}" for c in PROFILE_CATEGORIES) + "\n")
+    for rate in rates:
+        for role in NODE_ORDER:
+            f = profile_dir / f"{role}_{rate:g}Hz.txt"
+            if not f.exists():
+                continue
+            s = summarise_profile(f)
+            if not s["active"]:
+                continue
+            w(f"{role + f' {rate:g} Hz':22}{s['active'] / max(1, s['samples']):8.0%}"
+              + "".join(f"{s['shares'][c]:14.0%}" for c in PROFILE_CATEGORIES) + "\n")
 
 
 # ---------------------------------------------------------------------------- report
@@ -571,15 +830,26 @@ def print_report(results: list[dict[str, Any]], out: Any = sys.stdout) -> None:
             ("estimates received (estimate_stamped)", "estimates_received", "d")]
     for label, key, fmt in rows:
         w(f"{label:44}" + "".join(f"{_f(r['hops'].get(key), fmt):>14}" for r in results) + "\n")
+    w(f"{'lost IMU runs (count, longest)':44}" + "".join(
+        f"{str(len(r['hops']['missing_blocks'])) + ', ' + str(max((b[1] for b in r['hops']['missing_blocks']), default=0)):>14}"
+        for r in results) + "\n")
     w(f"{'kalman_bank rejections':44}" + "".join(
         f"{(sum(int(v) for v in r['hops']['kalman_rejected'].values()) if r['hops']['kalman_rejected'] else 0):>14}"
         for r in results) + "\n")
 
-    w(f"\n== latency IMU stamp -> estimate received (ms) ==\n{'':44}{hdr}\n")
+    w(f"\n== latency IMU stamp -> estimate received (ms), estimates stamped in the steady window ==\n{'':44}{hdr}\n")
     for label, key in [("estimates", "n"), ("p50", "p50_ms"), ("p99", "p99_ms"), ("max", "max_ms"),
                        ("min", "min_ms")]:
         w(f"{label:44}" + "".join(f"{_f(r['latency'].get(key), 'd' if key == 'n' else '.2f'):>14}"
                                   for r in results) + "\n")
+    for hop, label in (("residuals", "  to the residual batch received"), ("residual_rms", "  to the RMS message received")):
+        w(f"{label + ' p50 / p99':44}" + "".join(
+            f"{_f(r['hop_latency'][hop].get('p50_ms'), '.1f') + ' / ' + _f(r['hop_latency'][hop].get('p99_ms'), '.1f'):>14}"
+            for r in results) + "\n")
+    for label, key in (("estimates over 10 ms", "estimates_over_10ms"),
+                       ("  of them within 0.25 s of a sim stall", "of_them_within_0.25s_of_a_gap"),
+                       ("sim stalls (/clock receipt gap > 30 ms)", "clock_gaps_over_30ms")):
+        w(f"{label:44}" + "".join(f"{r['stalls'][key]:>14}" for r in results) + "\n")
     for label, key in [("/clock receipt interval jitter p50", "p50_abs_ms"),
                        ("/clock receipt interval jitter p99", "p99_abs_ms"),
                        ("/clock receipt interval jitter max", "max_abs_ms"),
@@ -594,7 +864,8 @@ def print_report(results: list[dict[str, Any]], out: Any = sys.stdout) -> None:
     for r in results:
         win = r["window"]
         w(f"-- {r['rate']:g} Hz: window {win['sim_s']:.2f} s simulated / {win['wall_s']:.2f} s wall; "
-          f"load average {r['loadavg_before'][0]:.2f} -> {r['loadavg_after'][0]:.2f}\n")
+          f"load average {r['loadavg_before'][0]:.2f} -> {r['loadavg_after'][0]:.2f}; CPU pressure (PSI some) "
+          f"{_f(None if r['cpu_pressure_some'] is None else 100 * r['cpu_pressure_some'], '.0f')} % of the window\n")
         w(f"{'process':15}{'core %':>8}{'/sim s %':>9}{'main thr %':>11}{'other thr %':>12}{'us/msg':>9}{'main us/msg':>12}"
           f"  per message of / busiest other threads\n")
         for role in roles:
@@ -636,24 +907,40 @@ def main() -> int:
     ap.add_argument("--json", type=Path, default=None, help="also write every figure to this JSON file")
     ap.add_argument("--profile", type=Path, default=None, help="py-spy raw profiles of each node to this directory")
     ap.add_argument("--py-spy", default=None, help="py-spy executable (for --profile)")
+    ap.add_argument("--params", type=Path, action="append", default=[],
+                    help="further params file(s) for the graph, over the bench's own (to try a change)")
+    ap.add_argument("--nice", type=int, default=None,
+                    help="run this bench and everything it starts at this nice value (e.g. -10, root only)")
+    ap.add_argument("--no-probes", action="store_true", help="skip the executor comparison")
+    ap.add_argument("--probe-rate", type=float, default=1000.0, help="Imu rate of the executor comparison [Hz]")
     ap.add_argument("--raw", type=Path, default=None, help="save the (wall, clock) and estimate pairs as .npz here")
     args = ap.parse_args()
+    if args.nice is not None:
+        os.setpriority(os.PRIO_PROCESS, 0, args.nice)  # inherited by every process started below
     raw = os.environ.get("ROS_DOMAIN_ID", "").strip()
     domain = int(raw) if raw else 171
     print(f"bench_graph: {', '.join(f'{r:g}' for r in args.rates)} Hz IMU, {args.duration:g} s each, curve "
-          f"{args.curve}, ROS_DOMAIN_ID={domain}, {os.cpu_count()} CPUs", flush=True)
+          f"{args.curve}, ROS_DOMAIN_ID={domain}, {os.cpu_count()} CPUs, nice {os.getpriority(os.PRIO_PROCESS, 0)}",
+          flush=True)
     results = []
     with tempfile.TemporaryDirectory(prefix="bench_graph_") as tmp:
         for rate in args.rates:
-            res = run_once(rate, args.duration, domain, args.curve, Path(tmp), profile_dir=args.profile,
+            res = run_once(rate, args.duration, domain, args.curve, Path(tmp), extra_params=args.params,
+                           profile_dir=args.profile,
                            py_spy=args.py_spy, raw_dir=args.raw)
             results.append(res)
             print(f"  {rate:g} Hz done: run exit {res['run_returncode']}", flush=True)
             if res["run_returncode"] != 0:
                 print("\n".join(res["run_output_tail"]), flush=True)
+    probes = None if args.no_probes else run_probes(args.probe_rate, domain, span=PROBE_SPAN)
     print_report(results)
+    if probes is not None:
+        print_probes(args.probe_rate, probes)
+    if args.profile is not None:
+        print_profiles(args.profile, args.rates)
     if args.json is not None:
-        args.json.write_text(json.dumps(results, indent=1, default=str), encoding="utf-8")
+        args.json.write_text(json.dumps({"graph": results, "probes": probes}, indent=1, default=str),
+                             encoding="utf-8")
     return 0 if all(r["run_returncode"] == 0 for r in results) else 1
 
 
