@@ -85,6 +85,8 @@ class RunPlan:
     replay_bag: Path | None = None
     single_process: bool = False
     quiet: bool = False
+    restart: str = "on-failure"
+    max_restarts: int = 3
     tmpdir: Path | None = None
     merged: dict[str, dict[str, Any]] = field(default_factory=dict)
 
@@ -109,6 +111,47 @@ def _known_parameters() -> dict[str, set[str]]:
     return out
 
 
+def _kind(value: Any) -> str:
+    """The ROS parameter type a YAML value becomes (``double``, ``integer``, ``string[]``, ...)."""
+    if isinstance(value, bool):
+        return "bool"
+    if isinstance(value, int):
+        return "integer"
+    if isinstance(value, float):
+        return "double"
+    if isinstance(value, str):
+        return "string"
+    if isinstance(value, list):
+        kinds = {_kind(v) for v in value}
+        return (kinds.pop() if len(kinds) == 1 else "mixed") + "[]" if value else "[]"
+    return type(value).__name__
+
+
+def _check_type(path: Path, node: str, key: str, value: Any, defaults: Mapping[str, Mapping[str, Any]]) -> None:
+    """A value whose type differs from the documented default's is an error naming it.
+
+    (ROS itself rejects an integer for a double parameter, but a string given in a later
+    params file over a double of an earlier one is silently dropped by the params-file parser,
+    so the check is made here, before anything starts.)
+    """
+    sec = defaults.get(node) or defaults.get(WILDCARD) or {}
+    if key not in sec:
+        sec = next((d for d in defaults.values() if key in d), {})
+    if key not in sec:
+        return
+    want, have = _kind(sec[key]), _kind(value)
+    if have == want or (want == "[]" and have.endswith("[]")) or (have == "[]" and want.endswith("[]")):
+        return
+    hint = " (write it with a decimal point)" if want == "double" and have == "integer" else ""
+    raise ConfigError(f"{path}: parameter '{node}.{key}' = {value!r} has the wrong type: {have}, "
+                      f"expected {want}{hint}")
+
+
+def _default_values() -> dict[str, dict[str, Any]]:
+    data = load_yaml(config_path("params.yaml"))
+    return {str(n): dict((sec or {}).get("ros__parameters", {}) or {}) for n, sec in data.items()}
+
+
 def _read_params_file(path: Path, known: dict[str, set[str]]) -> dict[str, dict[str, Any]]:
     """Parse and check one ROS 2 params file; returns node -> parameters."""
     data = load_yaml(path)
@@ -117,6 +160,7 @@ def _read_params_file(path: Path, known: dict[str, set[str]]) -> dict[str, dict[
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: a params file maps node names to {{ros__parameters: ...}}")
     out: dict[str, dict[str, Any]] = {}
+    defaults = _default_values()
     for node, sec in data.items():
         name = str(node).lstrip("/") if node != WILDCARD else WILDCARD
         if name not in known:
@@ -127,6 +171,7 @@ def _read_params_file(path: Path, known: dict[str, set[str]]) -> dict[str, dict[
             allowed = known[name] if name != WILDCARD else set().union(*known.values())
             if key not in allowed:
                 raise ConfigError(f"{path}: unknown parameter '{node}.{key}'{did_you_mean(str(key), allowed)}")
+            _check_type(path, name, str(key), sec["ros__parameters"][key], defaults)
         out[name] = dict(sec["ros__parameters"])
     return out
 
@@ -219,6 +264,8 @@ def plan_run(args: argparse.Namespace) -> RunPlan:
                    duration=duration, speedup=speedup, domain_id=_domain_id(),
                    record_dir=Path(args.record) if args.record else None, force=bool(args.force),
                    replay_bag=replay_bag, single_process=bool(args.single_process), quiet=bool(args.quiet),
+                   restart=str(getattr(args, "restart", None) or "on-failure"),
+                   max_restarts=int(getattr(args, "max_restarts", 3)),
                    merged=merged)
 
 
@@ -266,7 +313,9 @@ def validate_nodes(plan: RunPlan) -> None:
 
     confine_dds_env()
     ctx = Context()
-    args = ["run", "--ros-args"] + [x for f in plan.all_params_files() for x in ("--params-file", f)]
+    # --log-level warn: the nodes' start-up INFO lines would precede a one-line error message
+    args = ["run", "--ros-args", "--log-level", "warn"] + [
+        x for f in plan.all_params_files() for x in ("--params-file", f)]
     rclpy.init(args=args, context=ctx, domain_id=plan.domain_id, signal_handler_options=SignalHandlerOptions.NO)
     try:
         for name in plan.nodes:
@@ -483,11 +532,27 @@ def _view_node(plan: RunPlan) -> Iterator[tuple[Any, Any]]:
         rclpy.try_shutdown(context=ctx)
 
 
+def restart_policy(plan: RunPlan, node: str) -> Any:
+    """Restart policy of a node of ``run`` (``--restart``, ``--max-restarts``).
+
+    The simulator is never restarted: a new one would start the scenario, and the graph's
+    clock, again from t = 0 (docs/failure.md); its death ends the run with status 1.
+    """
+    from wheelrail_monitor.launch import NEVER, RestartPolicy
+
+    if node == "wheelset_sim" or plan.restart == "never":
+        return NEVER
+    # a short first back-off: the estimate is back about 2.5 s after a kill (process start-up
+    # ~1.3 s, discovery, a residual window of 1 s), a crash loop still backs off to 5 s
+    return RestartPolicy(mode="on-failure", max_restarts=plan.max_restarts, backoff=0.2)
+
+
 def _specs(plan: RunPlan) -> list[Any]:
     from wheelrail_monitor.launch import NEVER, NodeSpec
 
     specs = [NodeSpec.from_module(n, NODE_MODULES[n], params_files=plan.all_params_files(),
-                                  required=(n == "wheelset_sim")) for n in plan.nodes]
+                                  required=(n == "wheelset_sim"), restart=restart_policy(plan, n))
+             for n in plan.nodes]
     if plan.record_dir is not None:
         cmd = [sys.executable, "-m", "wheelrail_monitor", "record", "-o", str(plan.record_dir), "--all",
                "--exclude", "^/(rosout|parameter_events)$"]
@@ -560,8 +625,10 @@ def run_graph(plan: RunPlan, out: TextIO = sys.stdout) -> int:
                 failure = graph.failure()
                 if failure is not None:
                     raise GraphError(failure.describe())
-            if graph.status()[end_name].state != "done":
-                raise GraphError(f"{end_name} ended with status {graph.status()[end_name].returncode}")
+            if graph.status()[end_name].state != "done":  # died: reported by the supervisor, exit 1
+                out.write(f"error: {end_name} ended with status {graph.status()[end_name].returncode}; "
+                          "the run is incomplete\n")
+                code = 1
             deadline = time.monotonic() + 1.0
             while time.monotonic() < deadline:  # the last estimates of the scenario
                 ex.spin_once(timeout_sec=0.05)
@@ -578,6 +645,10 @@ def run_graph(plan: RunPlan, out: TextIO = sys.stdout) -> int:
         for e in graph.exits():
             if e.failed:
                 out.write(f"note: {e.describe().splitlines()[0]}\n")
+        gave_up = sorted({e.name for e in graph.exits() if e.action == "gave-up"})
+        if gave_up:
+            out.write(f"error: node(s) {', '.join(gave_up)} died and were not restarted\n")
+            code = 1
         if view.messages == 0:
             raise GraphError("the graph ran but no adhesion estimate was received")
     return code

@@ -13,8 +13,10 @@ Input checks (an IMU sample is *rejected*, not used, when): a value is NaN or in
 magnitude is beyond ``max_yaw_rate`` / ``max_lat_acc``, its stamp is not after the previous one
 (duplicate or out of order), or its ``frame_id`` differs from ``frame_id`` (when set). A gap
 longer than ``gap_reset`` seconds resets the filters (their states no longer describe the
-wheelset). Every rejection is counted and reported on ``/diagnostics`` (WARN, naming the input
-and the reason) once per ``diagnostics_period``.
+wheelset). Every rejection and every reset is counted and reported on ``/diagnostics`` (WARN,
+naming the input and the reason, e.g. ``rejected input: imu: non-finite value x3``) once per
+``diagnostics_period``; values ``accepted``, ``resets`` and one ``rejected (<reason>)`` count
+per reason.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from geometry_msgs.msg import TwistStamped
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
+from wheelrail_monitor.errors import ConfigError
 from wheelrail_monitor.imu import ImuModel
 from wheelrail_monitor.kalman import DESIGN_CURVES, BankConfig, KalmanBank
 from wheelrail_monitor.nodes.common import (OK, QOS, WARN, GraphNode, diagnostic_status, run_node, stamp_to_float,
@@ -46,15 +49,6 @@ class KalmanBankNode(GraphNode):
         rate = P.float_("rate", 200.0, "IMU sampling rate the filters are discretised for [Hz]", 10.0, 2000.0)
         self.decimation = P.int_("decimation", 10, "IMU samples per residual message", 1, 10000)
         poll = P.float_("poll_period", 0.002, "seconds between two drains of the input queues", 0.0005, 0.1)
-        cfg = BankConfig(
-            design_curves=tuple(P.str_list("design_curves", list(DESIGN_CURVES), "design curves of filters 1..n")),
-            operating_fraction=P.float_("operating_fraction", 0.99,
-                                        "operating point on each design curve, fraction of its peak", 0.5, 1.0),
-            model_noise=P.float_("model_noise", 1e-6, "model-error intensity [(m/s^2)^2 s]", 0.0, 1.0),
-            track_noise_scale=P.float_("track_noise_scale", 0.01, "multiplier on the track-input intensity",
-                                       1e-9, 1e3),
-            speed_min=P.float_("speed_min", 3.0, "below this speed the filters hold [m/s]", 0.1, 50.0),
-        )
         self.default_speed = P.float_("initial_speed", 30.0, "speed until the first speed message [m/s]", 0.0, 120.0)
         self.max_yaw = P.float_("max_yaw_rate", 2.0, "yaw rates beyond this are rejected [rad/s]", 0.01, 100.0)
         self.max_acc = P.float_("max_lat_acc", 50.0, "lateral accelerations beyond this are rejected [m/s^2]",
@@ -62,8 +56,10 @@ class KalmanBankNode(GraphNode):
         self.frame_id = P.str_("frame_id", "", "expected frame_id of the IMU (empty: any)")
         self.gap_reset = P.float_("gap_reset", 0.1, "a gap longer than this resets the filters [s]", 0.0, 60.0)
         self.diag_period = P.float_("diagnostics_period", 1.0, "seconds between diagnostics", 0.1, 60.0)
-        wheelset_file = P.str_("wheelset_file", "", "wheelset parameter YAML (empty: config/wheelset.yaml)")
-        self.bank = KalmanBank(load_params(wheelset_file or None), ImuModel(rate=rate), config=cfg)
+        try:
+            self.bank = self._bank(P, rate)
+        except ValueError as exc:  # an unknown design curve, fewer than two filters, ...
+            raise ConfigError(f"node 'kalman_bank': parameter 'design_curves': {exc}") from None
         self.bank.gains(self.default_speed)  # design the schedule cell of the start speed now
 
         self.pub = self.create_publisher(Float64MultiArray, "/estimator/residuals", QOS["internal"])
@@ -81,12 +77,28 @@ class KalmanBankNode(GraphNode):
         self.rejected: Counter[str] = Counter()
         self._rejected_reported: Counter[str] = Counter()
         self.resets = 0
+        self._gaps: list[float] = []
         n = self.bank.n
         self._msg = Float64MultiArray()
         self._msg.layout.dim = [MultiArrayDimension(label="sample", size=self.decimation, stride=self.decimation * (n + 1)),
                                 MultiArrayDimension(label="t," + ",".join(f"E{i + 1}" for i in range(n)),
                                                     size=n + 1, stride=n + 1)]
         self.create_timer(self.diag_period, self._diagnostics)
+
+    @staticmethod
+    def _bank(P: Any, rate: float) -> KalmanBank:
+        """The filter bank of the parameters (raises ValueError on an inconsistent design)."""
+        cfg = BankConfig(
+            design_curves=tuple(P.str_list("design_curves", list(DESIGN_CURVES), "design curves of filters 1..n")),
+            operating_fraction=P.float_("operating_fraction", 0.99,
+                                        "operating point on each design curve, fraction of its peak", 0.5, 1.0),
+            model_noise=P.float_("model_noise", 1e-6, "model-error intensity [(m/s^2)^2 s]", 0.0, 1.0),
+            track_noise_scale=P.float_("track_noise_scale", 0.01, "multiplier on the track-input intensity",
+                                       1e-9, 1e3),
+            speed_min=P.float_("speed_min", 3.0, "below this speed the filters hold [m/s]", 0.1, 50.0),
+        )
+        wheelset_file = P.str_("wheelset_file", "", "wheelset parameter YAML (empty: config/wheelset.yaml)")
+        return KalmanBank(load_params(wheelset_file or None), ImuModel(rate=rate), config=cfg)
 
     def _drain(self) -> None:
         """Speeds first, then IMU samples; a sample is filtered with the speed of its own stamp."""
@@ -136,6 +148,7 @@ class KalmanBankNode(GraphNode):
         if self.gap_reset > 0 and self._t_last > -math.inf and t - self._t_last > self.gap_reset:
             self.bank.reset()
             self.resets += 1
+            self._gaps.append(t - self._t_last)
             self._flush()
         self._t_last = t
         e = self.bank.update(w, a, self.speed)
@@ -161,8 +174,15 @@ class KalmanBankNode(GraphNode):
         values: dict[str, Any] = {"accepted": self.accepted, "resets": self.resets, "speed": self.speed,
                                   "imu_publishers": self.sub_imu.publisher_count()}
         values.update({f"rejected ({k})": v for k, v in self.rejected.items()})
+        parts = []
         if new:
-            level, text = WARN, "rejected input: " + "; ".join(f"{k} x{v}" for k, v in new.items())
+            parts.append("rejected input: " + "; ".join(f"{k} x{v}" for k, v in new.items()))
+        if self._gaps:
+            parts.append(f"imu: {len(self._gaps)} gap(s) in the stamps (longest {max(self._gaps):.3g} s > "
+                         f"gap_reset {self.gap_reset:g} s): filters reset")
+            self._gaps = []
+        if parts:
+            level, text = WARN, "; ".join(parts)
         else:
             level, text = OK, "filtering"
         self.publish_diagnostics([diagnostic_status("wheelrail_monitor: kalman_bank", level, text, values)])

@@ -29,7 +29,9 @@ Pacing and determinism: simulated time advances ``speedup`` times faster than th
 wheel and vehicle speeds and, while a traction controller is connected, waits for its torque
 reply before simulating past the next sample (at most ``torque_timeout`` seconds of wall time;
 then it goes on with the last torque and warns). So the torque sequence, and everything
-downstream, is the same at any speedup.
+downstream, is the same at any speedup. After a timeout it stops waiting (the controller may
+have died; DDS can take seconds to notice) until a torque message arrives again, e.g. from a
+restarted ``traction_pi``.
 """
 
 from __future__ import annotations
@@ -130,6 +132,7 @@ class WheelsetSimNode(GraphNode):
         self._awaiting = False
         self._await_since = 0.0
         self._timeouts = 0
+        self.controller_lost = False
         self._sent_at = 0.0
         self._request_ns = -1
         self.resends = 0
@@ -197,6 +200,9 @@ class WheelsetSimNode(GraphNode):
         return self.count_publishers(self.sub_torque_stamped.topic_name) > 0
 
     def _apply_torque(self, x: float, stamp_ns: int | None) -> None:
+        if self.controller_lost:
+            self.controller_lost = False  # the controller answers again: wait for its replies
+            self.get_logger().info("torque replies are back")
         if not math.isfinite(x):
             self.get_logger().warning(f"ignoring non-finite torque command {x!r}")
             return
@@ -260,8 +266,9 @@ class WheelsetSimNode(GraphNode):
                 if self._timeouts == 1 or self._timeouts % 100 == 0:
                     self.get_logger().warning(
                         f"no torque reply within {cfg.torque_timeout:g} s ({self._timeouts} times); "
-                        "going on with the last torque")
+                        "going on with the last torque until the controller answers again")
                 self._awaiting = False
+                self.controller_lost = True
             self._step()
             steps += 1
         if self._k >= self._n_total:
@@ -301,7 +308,8 @@ class WheelsetSimNode(GraphNode):
         self.pub_joint.publish(self._joint)
         self.pub_speed.publish(self._speed)
         self._sent_at = time.monotonic()
-        if self.count_publishers(self.sub_torque.topic_name) > 0 or self._stamped_controller():
+        if not self.controller_lost and (self.count_publishers(self.sub_torque.topic_name) > 0
+                                         or self._stamped_controller()):
             self._awaiting = True
             self._await_since = self._sent_at
 
