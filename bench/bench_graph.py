@@ -312,6 +312,7 @@ class Observations:
     residual_batches: int = 0
     residual_walls: list[tuple[float, float]] = field(default_factory=list)  # (wall, last stamp)
     rms_walls: list[tuple[float, float]] = field(default_factory=list)       # (wall, t)
+    speeds: list[tuple[float, float]] = field(default_factory=list)          # (wall, stamp) of /vehicle/speed
     rms: list[tuple[float, bool]] = field(default_factory=list)           # (t, full)
     diag: dict[str, dict[str, str]] = field(default_factory=dict)         # status name -> values
     clock_now: float = -1.0
@@ -353,6 +354,16 @@ class BenchNode:
         self._sink = rclpy.create_node("bench_graph_sink", context=self.ctx, start_parameter_services=False,
                                        enable_rosout=False)
         self._sink.create_subscription(Imu, "/bench/imu", lambda _m: None, QOS["imu"])
+        # /vehicle/speed (the simulator's control request, 200 Hz): taken every 5 ms from a
+        # never-spun subscription; a repeated stamp is a request the simulator re-sent.
+        from geometry_msgs.msg import TwistStamped
+
+        self._speed_sub = self._sink.create_subscription(TwistStamped, "/vehicle/speed", lambda _m: None,
+                                                         QOS["control"])
+        self._speed_type = TwistStamped
+        from wheelrail_monitor.nodes.common import steady_clock
+
+        n.create_timer(0.005, self._drain_speed, clock=steady_clock())
         self.ex = SingleThreadedExecutor(context=self.ctx)
         self.ex.add_node(n)
         self._stop = threading.Event()
@@ -362,6 +373,12 @@ class BenchNode:
     def _spin(self) -> None:
         while not self._stop.is_set():
             self.ex.spin_once(timeout_sec=0.05)
+
+    def _drain_speed(self) -> None:
+        take = self._speed_sub.handle.take_message
+        while (r := take(self._speed_type, False)) is not None:
+            st = r[0].header.stamp
+            self.obs.speeds.append((time.monotonic(), st.sec + 1e-9 * st.nanosec))
 
     def _on_clock(self, msg: Any) -> None:
         w = time.monotonic()
@@ -519,7 +536,11 @@ def run_once(rate: float, duration: float, domain: int, curve: str, tmp: Path, *
         raw_dir.mkdir(parents=True, exist_ok=True)
         for name in (f"run_{rate:g}.out", f"bare_sub_{rate:g}.out", f"bare_pub_{rate:g}.out"):
             (raw_dir / name).write_bytes((tmp / name).read_bytes())
+        roles = sorted({r for _, _, snap in samples for r in snap})
+        ticks = np.array([[snap[r][1].total if r in snap else -1 for r in roles] for _, _, snap in samples])
         np.savez(raw_dir / f"graph_{rate:g}Hz.npz", clock=np.asarray(bench.obs.clock),
+                 cpu_wall=np.array([x[0] for x in samples]), cpu_clock=np.array([x[1] for x in samples]),
+                 cpu_roles=np.array(roles), cpu_ticks=ticks, speeds=np.asarray(bench.obs.speeds),
                  estimates=np.asarray(bench.obs.estimates), residual_stamps=np.asarray(bench.obs.residual_stamps))
     return analyse(rate, duration, bench.obs, samples, pub_res, sub_res, run.returncode, load0, load1,
                    (tmp / f"run_{rate:g}.out").read_text(errors="replace"))
@@ -661,8 +682,22 @@ def analyse(rate: float, duration: float, obs: Observations, samples: list[Any],
     gaps = ck[1:, 1][np.diff(ck[:, 0]) > 0.03] if len(ck) > 1 else np.zeros(0)
     slow = est[sel, 1][lat > 0.010]
     near = int(sum(1 for t in slow if gaps.size and np.min(np.abs(gaps - t)) <= 0.25))
+    sp = np.asarray(obs.speeds, dtype=float).reshape(-1, 2)
+    _, first_idx, cnt = np.unique(sp[:, 1], return_index=True, return_counts=True)
+    resent = np.unique(sp[:, 1])[cnt > 1]
+    near_resend = int(sum(1 for t in slow if resent.size and np.any((t - resent >= -0.01) & (t - resent <= 0.25))))
+    # Delay of the first copy of each speed request against the /clock of the same stamp
+    # (published just before it, in the same simulator step), where that clock exists.
+    fs = sp[first_idx]
+    on_clock = np.isin(np.round(fs[:, 1] * 100), np.round(ck[:, 1] * 100)) if len(ck) else np.zeros(len(fs), bool)
+    fs = fs[on_clock & (fs[:, 1] >= lo) & (fs[:, 1] <= hi)]
+    sdel = fs[:, 0] - np.interp(fs[:, 1], ck[:, 1], ck[:, 0]) if len(fs) and len(ck) > 1 else np.zeros(0)
     stalls = {"clock_gaps_over_30ms": int(gaps.size), "estimates_over_10ms": int(slow.size),
-              "of_them_within_0.25s_of_a_gap": near}
+              "of_them_within_0.25s_of_a_gap": near, "speed_requests_seen": int(len(np.unique(sp[:, 1]))),
+              "speed_requests_resent": int(resent.size), "slow_within_0.25s_after_a_resend": near_resend,
+              "speed_after_clock_p50_ms": 1e3 * float(np.percentile(sdel, 50)) if sdel.size else None,
+              "speed_after_clock_p99_ms": 1e3 * float(np.percentile(sdel, 99)) if sdel.size else None,
+              "speed_after_clock_over_50ms": int(np.sum(sdel > 0.05))}
     win = (ck[:, 1] >= c_a) & (ck[:, 1] <= c_b)
     if win.sum() > 2:
         # Interpolation error is bounded by how unevenly the /clock messages arrive: the
@@ -818,7 +853,7 @@ def print_report(results: list[dict[str, Any]], out: Any = sys.stdout) -> None:
     w(f"\n== messages per hop (whole run) ==\n{'':44}{hdr}\n")
     rows = [("IMU published by wheelset_sim", "imu_published", "d"),
             ("IMU received by bare_sub (2nd reader)", "imu_bare_sub", "d"),
-            ("IMU accepted by kalman_bank (diag)", "kalman_accepted", "d"),
+            ("IMU accepted by kalman_bank (last 1 Hz diag)", "kalman_accepted", "d"),
             ("residual rows seen (/estimator/residuals)", "residual_rows", "d"),
             ("IMU samples lost before kalman_bank", "imu_lost_before_kalman", "d"),
             ("residual batches seen", "residual_batches", "d"),
@@ -848,8 +883,14 @@ def print_report(results: list[dict[str, Any]], out: Any = sys.stdout) -> None:
             for r in results) + "\n")
     for label, key in (("estimates over 10 ms", "estimates_over_10ms"),
                        ("  of them within 0.25 s of a sim stall", "of_them_within_0.25s_of_a_gap"),
-                       ("sim stalls (/clock receipt gap > 30 ms)", "clock_gaps_over_30ms")):
+                       ("sim stalls (/clock receipt gap > 30 ms)", "clock_gaps_over_30ms"),
+                       ("control requests re-sent by the sim (0.1 s)", "speed_requests_resent"),
+                       ("  slow estimates <= 0.25 s after a re-send", "slow_within_0.25s_after_a_resend"),
+                       ("speed request arrives > 50 ms after /clock", "speed_after_clock_over_50ms")):
         w(f"{label:44}" + "".join(f"{r['stalls'][key]:>14}" for r in results) + "\n")
+    w(f"{'speed request after /clock p50 / p99':44}" + "".join(
+        f"{_f(r['stalls']['speed_after_clock_p50_ms'], '.1f') + ' / ' + _f(r['stalls']['speed_after_clock_p99_ms'], '.1f'):>14}"
+        for r in results) + "\n")
     for label, key in [("/clock receipt interval jitter p50", "p50_abs_ms"),
                        ("/clock receipt interval jitter p99", "p99_abs_ms"),
                        ("/clock receipt interval jitter max", "max_abs_ms"),
@@ -888,9 +929,9 @@ def print_report(results: list[dict[str, Any]], out: Any = sys.stdout) -> None:
     for r in results:
         h = r["hops"]
         if r["rate"] >= 1000:
-            ok_loss = h["imu_lost_before_kalman"] == 0 and h["kalman_accepted"] == h["imu_published"]
+            ok_loss = h["imu_lost_before_kalman"] == 0 and h["residual_unique_stamps"] == h["imu_published"]
             w(f"{r['rate']:g} Hz: IMU lost at kalman_bank = {h['imu_lost_before_kalman']} "
-              f"(accepted {h['kalman_accepted']}/{h['imu_published']}): {'MET' if ok_loss else 'MISSED'}; "
+              f"(filtered {h['residual_unique_stamps']}/{h['imu_published']}): {'MET' if ok_loss else 'MISSED'}; "
               f"graph CPU {100 * r['graph_core']:.1f} % of one core per simulated second (< 100 %): "
               f"{'MET' if r['graph_core'] < 1.0 else 'MISSED'}\n")
         if r["rate"] == 200:
