@@ -77,6 +77,7 @@ ROOT = Path(__file__).resolve().parent.parent
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 EST_RATE = 20.0
 PROBE_SPAN = 10.0
+DOMAINS = tuple(range(170, 190))  # this bench's domain ids (tests use 100..199 too: checked before use)
 NODE_ORDER = ("wheelset_sim", "kalman_bank", "residual_rms", "fis_estimator", "traction_pi")
 
 BARE_SUB = r"""
@@ -343,13 +344,20 @@ class BenchNode:
         rclpy.init(context=self.ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node("bench_graph", context=self.ctx, start_parameter_services=False)
         n = self.node
-        clock_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.BEST_EFFORT,
+        clock_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000, reliability=ReliabilityPolicy.BEST_EFFORT,
                                durability=DurabilityPolicy.VOLATILE)
         n.create_subscription(Clock, "/clock", self._on_clock, clock_qos)
-        n.create_subscription(Vector3Stamped, "/adhesion/estimate_stamped", self._on_estimate, QOS["output"])
-        n.create_subscription(Float64MultiArray, "/estimator/residuals", self._on_residuals, QOS["internal"])
-        n.create_subscription(Float64MultiArray, "/estimator/residual_rms", self._on_rms, QOS["internal"])
-        n.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, QOS["diagnostics"])
+        # Same reliability as the graph's, but deep: this process must not lose a message of its
+        # own when the machine is busy (a reliable keep-last reader drops its oldest when full).
+        def deep(role: str) -> QoSProfile:
+            q = QOS[role]
+            return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000, reliability=q.reliability,
+                              durability=q.durability)
+
+        n.create_subscription(Vector3Stamped, "/adhesion/estimate_stamped", self._on_estimate, deep("output"))
+        n.create_subscription(Float64MultiArray, "/estimator/residuals", self._on_residuals, deep("internal"))
+        n.create_subscription(Float64MultiArray, "/estimator/residual_rms", self._on_rms, deep("internal"))
+        n.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, deep("diagnostics"))
         # The matched reader of bare_pub: a subscription on a node no executor waits on (never taken).
         self._sink = rclpy.create_node("bench_graph_sink", context=self.ctx, start_parameter_services=False,
                                        enable_rosout=False)
@@ -359,7 +367,7 @@ class BenchNode:
         from geometry_msgs.msg import TwistStamped
 
         self._speed_sub = self._sink.create_subscription(TwistStamped, "/vehicle/speed", lambda _m: None,
-                                                         QOS["control"])
+                                                         deep("control"))
         self._speed_type = TwistStamped
         from wheelrail_monitor.nodes.common import steady_clock
 
@@ -463,6 +471,37 @@ def _stop(p: subprocess.Popen[bytes], timeout: float = 10.0) -> None:
             p.wait()
 
 
+def foreign_nodes(domain: int, listen: float = 2.0) -> list[str]:
+    """Names of the ROS nodes already on ``domain`` (discovery listened to for ``listen`` s)."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.signals import SignalHandlerOptions
+
+    from wheelrail_monitor.rosutil import confine_dds_env
+
+    confine_dds_env()
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node("bench_graph_probe_domain", context=ctx, start_parameter_services=False,
+                             enable_rosout=False)
+    try:
+        time.sleep(listen)
+        return sorted(n for n in node.get_node_names() if n != "bench_graph_probe_domain")
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+def pick_domain(first: int, candidates: Sequence[int]) -> int:
+    """The first domain of ``first, candidates...`` on which no other ROS node is seen."""
+    for d in [first, *[c for c in candidates if c != first]]:
+        others = foreign_nodes(d)
+        if not others:
+            return d
+        print(f"  domain {d} is in use ({', '.join(others[:4])}...); trying another", flush=True)
+    raise SystemExit("bench_graph: no free ROS domain found")
+
+
 def run_once(rate: float, duration: float, domain: int, curve: str, tmp: Path, *,
              extra_params: Sequence[Path] = (),
              profile_dir: Path | None = None, py_spy: str | None = None, raw_dir: Path | None = None
@@ -487,6 +526,7 @@ def run_once(rate: float, duration: float, domain: int, curve: str, tmp: Path, *
     samples: list[tuple[float, float, dict[str, tuple[int, ProcSample]]]] = []  # (wall, clock, role -> (pid, s))
     fixed = {"run": run.pid, "bare_sub": bare_sub.pid, "bare_pub": bare_pub.pid, "bench": os.getpid()}
     profiles: list[subprocess.Popen[bytes]] = []
+    foreign = 0  # publishers of /clock or /wheelset/imu beyond this run's simulator
     t_deadline = time.monotonic() + 3 * duration + 120
     try:
         while run.poll() is None:
@@ -504,6 +544,9 @@ def run_once(rate: float, duration: float, domain: int, curve: str, tmp: Path, *
                 if s is not None:
                     snap[role] = (pid, s)
             snap["_psi"] = (0, ProcSample(int(1e6 * (cpu_pressure_total() or 0.0)), {}))
+            if len(samples) % 10 == 0:
+                foreign = max(foreign, bench.node.count_publishers("/clock") - 1,
+                              bench.node.count_publishers("/wheelset/imu") - 1)
             samples.append((now, clk, snap))
             if profile_dir is not None and py_spy and not profiles and clk >= 2.0:
                 profile_dir.mkdir(parents=True, exist_ok=True)
@@ -542,8 +585,14 @@ def run_once(rate: float, duration: float, domain: int, curve: str, tmp: Path, *
                  cpu_wall=np.array([x[0] for x in samples]), cpu_clock=np.array([x[1] for x in samples]),
                  cpu_roles=np.array(roles), cpu_ticks=ticks, speeds=np.asarray(bench.obs.speeds),
                  estimates=np.asarray(bench.obs.estimates), residual_stamps=np.asarray(bench.obs.residual_stamps))
-    return analyse(rate, duration, bench.obs, samples, pub_res, sub_res, run.returncode, load0, load1,
-                   (tmp / f"run_{rate:g}.out").read_text(errors="replace"))
+    res = analyse(rate, duration, bench.obs, samples, pub_res, sub_res, run.returncode, load0, load1,
+                  (tmp / f"run_{rate:g}.out").read_text(errors="replace"))
+    res["domain"] = domain
+    res["foreign_publishers"] = foreign
+    h = res["hops"]
+    res["valid"] = (foreign == 0 and h["residual_rows"] <= h["imu_published"]
+                    and res["clock_jitter"].get("clock_msgs", 0) <= res["clock_jitter"].get("clock_expected", 0) + 2)
+    return res
 
 
 # ---------------------------------------------------------------------------- analysis
@@ -928,6 +977,9 @@ def print_report(results: list[dict[str, Any]], out: Any = sys.stdout) -> None:
     w("\n== targets ==\n")
     for r in results:
         h = r["hops"]
+        if not r.get("valid", True):
+            w(f"{r['rate']:g} Hz: INVALID run (another graph published on domain {r.get('domain')})\n")
+            continue
         if r["rate"] >= 1000:
             ok_loss = h["imu_lost_before_kalman"] == 0 and h["residual_unique_stamps"] == h["imu_published"]
             w(f"{r['rate']:g} Hz: IMU lost at kalman_bank = {h['imu_lost_before_kalman']} "
@@ -966,14 +1018,16 @@ def main() -> int:
     results = []
     with tempfile.TemporaryDirectory(prefix="bench_graph_") as tmp:
         for rate in args.rates:
+            domain = pick_domain(domain, DOMAINS)
             res = run_once(rate, args.duration, domain, args.curve, Path(tmp), extra_params=args.params,
                            profile_dir=args.profile,
                            py_spy=args.py_spy, raw_dir=args.raw)
             results.append(res)
-            print(f"  {rate:g} Hz done: run exit {res['run_returncode']}", flush=True)
+            print(f"  {rate:g} Hz done on domain {domain}: run exit {res['run_returncode']}"
+                  + ("" if res["valid"] else " -- INVALID: another graph shared the domain"), flush=True)
             if res["run_returncode"] != 0:
                 print("\n".join(res["run_output_tail"]), flush=True)
-    probes = None if args.no_probes else run_probes(args.probe_rate, domain, span=PROBE_SPAN)
+    probes = None if args.no_probes else run_probes(args.probe_rate, pick_domain(domain, DOMAINS), span=PROBE_SPAN)
     print_report(results)
     if probes is not None:
         print_probes(args.probe_rate, probes)
