@@ -38,7 +38,7 @@ kalman_bank:
     track_noise_scale: 0.01     # multiplier on the track-input intensity pi A_a v
     speed_min: 3.0              # below this speed [m/s] the filters hold
     initial_speed: 30.0         # speed until the first /vehicle/speed message [m/s]
-    speed_wait: 0.2             # wall seconds an IMU sample waits for the speed of its stamp
+    speed_wait: 1.0             # wall seconds an IMU sample waits for the speed of its stamp
     max_yaw_rate: 2.0           # |yaw rate| beyond this is rejected [rad/s]
     max_lat_acc: 50.0           # |lateral acceleration| beyond this is rejected [m/s^2]
     frame_id: ""                # expected IMU frame_id (empty: any)
@@ -56,7 +56,7 @@ fis_estimator:
   ros__parameters:
     fis_file: ""                # FIS definition (empty: config/fis.yaml)
     torque_window: 0.25         # averaging window of the torque input [s]
-    torque_wait: 0.5            # wall seconds a residual message waits for its torque
+    torque_wait: 1.0            # wall seconds a residual message waits for its torque
     low_adhesion_threshold: 0.08  # estimates below this are reported WARN (low adhesion)
     stale_timeout: 0.5          # no residual input for this long [wall s]: STALE
     error_after: 1.0            # no rule firing for this long [s of data]: ERROR

@@ -111,6 +111,8 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--exclude", metavar="REGEX", help="topics matching this are not recorded")
     rec.add_argument("--duration", type=_positive, metavar="S")
     rec.add_argument("--force", action="store_true")
+    rec.add_argument("--use-sim-time", action="store_true",
+                     help="log times from /clock from the first message on (hold messages until /clock)")
     rec.add_argument("--chunk-size", type=int, default=1024 * 1024, metavar="BYTES",
                      help="uncompressed MCAP chunk size; a killed recorder loses at most one chunk")
 
@@ -123,6 +125,8 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--clock", action="store_true", help="publish /clock from bag time")
     pl.add_argument("--wait-for-subscribers", type=_non_negative, default=0.0, metavar="S",
                     help="wait up to S seconds until every played topic has a subscriber")
+    pl.add_argument("-d", "--delay", type=_non_negative, default=0.5, metavar="S",
+                    help="sleep S seconds before playing (discovery; as ros2 bag play --delay)")
 
     i = sub.add_parser("info", help="what ros2 bag info shows")
     i.add_argument("bag")

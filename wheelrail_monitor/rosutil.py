@@ -160,6 +160,9 @@ def _build_qos_by_role() -> dict[str, QoSProfile]:
         "imu": profile(best, IMU_DEPTH),
         # the traction control loop: every sample matters, the simulator waits for the reply
         "control": profile(reliable, CONTROL_DEPTH),
+        # the same topics read by the estimator (speed, torque): a reliable keep-last reader still
+        # overwrites its oldest sample when it is not read in time, so the queue is deep
+        "control_stream": profile(reliable, IMU_DEPTH),
         # residual batches and windowed RMS between the estimator nodes: no loss
         "internal": profile(reliable, CONTROL_DEPTH),
         # estimates, truth, mode: for people and tools

@@ -16,7 +16,7 @@ What it does, the way ``ros2 launch`` would:
 3. **Wait** until the graph is connected, then start the scenario clock (the simulator's
    ``~/start`` service).
 4. **Watch**: one line per simulated second (time, rail condition, true and estimated
-   adhesion, torque, diagnostics level), until the simulator has finished the scenario (or the
+   adhesion, the torque the estimate used, diagnostics level), until the simulator has finished the scenario (or the
    player the bag), or Ctrl-C.
 5. **Stop** everything (SIGINT, then SIGTERM, then SIGKILL per process group: no orphan), and
    print a summary per rail-condition segment (settling time, steady error). With
@@ -63,7 +63,7 @@ NODE_MODULES: dict[str, str] = {
 }
 ESTIMATION_NODES = ("kalman_bank", "residual_rms", "fis_estimator")
 REPLAY_TOPICS = ("/wheelset/imu", "/vehicle/speed", "/traction/torque", "/traction/torque_cmd",
-                 "/wheelset/true_adhesion", "/wheelset/joint_states")
+                 "/wheelset/true_adhesion")
 WILDCARD = "/**"
 
 
@@ -262,7 +262,7 @@ def plan_run(args: argparse.Namespace) -> RunPlan:
         overrides["wheelset_sim"]["speedup"] = speedup
     return RunPlan(params_files=files, overrides=overrides, nodes=nodes, scenario=scenario, rate=rate,
                    duration=duration, speedup=speedup, domain_id=_domain_id(),
-                   record_dir=Path(args.record) if args.record else None, force=bool(args.force),
+                   record_dir=Path(os.path.normpath(args.record)) if args.record else None, force=bool(args.force),
                    replay_bag=replay_bag, single_process=bool(args.single_process), quiet=bool(args.quiet),
                    restart=str(getattr(args, "restart", None) or "on-failure"),
                    max_restarts=int(getattr(args, "max_restarts", 3)),
@@ -345,6 +345,7 @@ class LiveView:
 
     def __init__(self, node: Any, plan: RunPlan, out: TextIO) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import Vector3Stamped
         from rosgraph_msgs.msg import Clock
         from std_msgs.msg import Bool, Float64
 
@@ -368,7 +369,11 @@ class LiveView:
         node.create_subscription(Float64, "/adhesion/estimate", self._on_estimate, QOS["output"])
         node.create_subscription(Bool, "/adhesion/valid", self._on_valid, QOS["output"])
         node.create_subscription(Float64, "/wheelset/true_adhesion", self._on_truth, QOS["output"])
-        node.create_subscription(Float64, "/traction/torque_cmd", self._on_torque, QOS["control"])
+        # The torque shown is the one the estimate used (vector.z of the stamped estimate, a torque
+        # ratio): a 20 Hz topic, where /traction/torque_cmd would cost a callback per control step.
+        node.create_subscription(Vector3Stamped, "/adhesion/estimate_stamped", self._on_stamped, QOS["output"])
+        p = load_params()
+        self._torque_scale = p.axle_load * p.r0
         node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, QOS["diagnostics"])
         if not plan.quiet:
             out.write(f"{'t [s]':>7} {'condition':>10} {'true':>6} {'estimate':>8} {'torque [kN m]':>13} "
@@ -393,8 +398,8 @@ class LiveView:
         self.truth = msg.data
         self.truth_series.append((self.t, msg.data))
 
-    def _on_torque(self, msg: Any) -> None:
-        self.torque = msg.data
+    def _on_stamped(self, msg: Any) -> None:
+        self.torque = msg.vector.z * self._torque_scale
 
     def _on_diag(self, msg: Any) -> None:
         for st in msg.status:
@@ -548,24 +553,32 @@ def restart_policy(plan: RunPlan, node: str) -> Any:
 
 
 def _specs(plan: RunPlan) -> list[Any]:
+    """The node processes (and the recorder) of the run; the player comes in a second step."""
     from wheelrail_monitor.launch import NEVER, NodeSpec
 
     specs = [NodeSpec.from_module(n, NODE_MODULES[n], params_files=plan.all_params_files(),
                                   required=(n == "wheelset_sim"), restart=restart_policy(plan, n))
              for n in plan.nodes]
     if plan.record_dir is not None:
+        # The graph runs on simulated time (the simulator's or the player's /clock): log times
+        # come from /clock from the very first message on.
         cmd = [sys.executable, "-m", "wheelrail_monitor", "record", "-o", str(plan.record_dir), "--all",
-               "--exclude", "^/(rosout|parameter_events)$"]
+               "--exclude", "^/(rosout|parameter_events)$", "--use-sim-time"]
         if plan.force:
             cmd.append("--force")
         specs.append(NodeSpec("recorder", cmd, restart=NEVER, required=False))
-    if plan.replay_bag is not None:
-        cmd = [sys.executable, "-m", "wheelrail_monitor", "play", str(plan.replay_bag), "--clock",
-               "--wait-for-subscribers", "10", "--topics", *REPLAY_TOPICS]
-        if plan.speedup:
-            cmd += ["--rate", str(plan.speedup)]
-        specs.append(NodeSpec("player", cmd, restart=NEVER, required=True))
     return specs
+
+
+def _player_spec(plan: RunPlan) -> Any:
+    """The bag player of ``--replay``: started once the estimation nodes are connected."""
+    from wheelrail_monitor.launch import NEVER, NodeSpec
+
+    cmd = [sys.executable, "-m", "wheelrail_monitor", "play", str(plan.replay_bag), "--clock",
+           "--wait-for-subscribers", "10", "--delay", "2.0", "--topics", *REPLAY_TOPICS]
+    if plan.speedup:
+        cmd += ["--rate", str(plan.speedup)]
+    return NodeSpec("player", cmd, restart=NEVER, required=True)
 
 
 def _connection_checks(plan: RunPlan) -> dict[str, tuple[int, int]]:
@@ -579,8 +592,9 @@ def _connection_checks(plan: RunPlan) -> dict[str, tuple[int, int]]:
         checks.update({"/wheelset/imu": (1, 1 + rec), "/wheelset/joint_states": (1, 1 + rec),
                        "/vehicle/speed": (1, 2 + rec), "/traction/torque_cmd": (1, 2 + rec),
                        "/traction/torque": (1, 1 + rec)})
-    else:
-        checks.update({"/wheelset/imu": (0, 1), "/traction/torque": (0, 1)})
+    else:  # before the player starts: the estimation nodes must already listen
+        checks = {"/estimator/residuals": (1, 1), "/estimator/residual_rms": (1, 1), "/adhesion/estimate": (1, 1),
+                  "/wheelset/imu": (0, 1), "/vehicle/speed": (0, 1), "/traction/torque": (0, 1)}
     return checks
 
 
@@ -612,27 +626,33 @@ def run_graph(plan: RunPlan, out: TextIO = sys.stdout) -> int:
         ex = SingleThreadedExecutor(context=ctx)
         ex.add_node(node)
         graph = Graph(_specs(plan), domain_id=plan.domain_id)
+        player = Graph([_player_spec(plan)], domain_id=plan.domain_id) if plan.replay_bag is not None else None
+        ender = player if player is not None else graph
         try:
             graph.start()
             graph.wait_until_connected(_connection_checks(plan), timeout=60.0)
-            if plan.replay_bag is None:
+            if player is not None:
+                player.start()
+            else:
                 _start_sim(node, ex)
             while True:
                 ex.spin_once(timeout_sec=0.05)
-                st = graph.status()[end_name]
+                st = ender.status()[end_name]
                 if st.state in ("done", "failed", "stopped"):
                     break
-                failure = graph.failure()
+                failure = graph.failure() or (player.failure() if player is not None else None)
                 if failure is not None:
                     raise GraphError(failure.describe())
-            if graph.status()[end_name].state != "done":  # died: reported by the supervisor, exit 1
-                out.write(f"error: {end_name} ended with status {graph.status()[end_name].returncode}; "
+            if ender.status()[end_name].state != "done":  # died: reported by the supervisor, exit 1
+                out.write(f"error: {end_name} ended with status {ender.status()[end_name].returncode}; "
                           "the run is incomplete\n")
                 code = 1
             deadline = time.monotonic() + 1.0
             while time.monotonic() < deadline:  # the last estimates of the scenario
                 ex.spin_once(timeout_sec=0.05)
         finally:
+            if player is not None:
+                player.stop()
             graph.stop()
             ex.remove_node(node)
             ex.shutdown(timeout_sec=1.0)
@@ -678,7 +698,8 @@ def run_single_process(plan: RunPlan, out: TextIO = sys.stdout) -> int:
             from wheelrail_monitor.bag import BagWriter, Recorder
 
             writer = BagWriter(plan.record_dir, force=plan.force)
-            recorder = Recorder(view_node, writer, all_topics=True, exclude="^/(rosout|parameter_events)$")
+            recorder = Recorder(view_node, writer, all_topics=True, exclude="^/(rosout|parameter_events)$",
+                                use_sim_time=True)
         sim = nodes[0] if plan.replay_bag is None else None
         if sim is not None:
             # give discovery a moment inside the process, then start the scenario clock

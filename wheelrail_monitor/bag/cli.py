@@ -84,7 +84,8 @@ def cmd_record(args: argparse.Namespace) -> int:
             executor = SingleThreadedExecutor(context=node.context)
             executor.add_node(node)
             recorder = Recorder(node, writer, topics=args.topics, all_topics=args.all,
-                                exclude=args.exclude)
+                                exclude=args.exclude,
+                                use_sim_time=True if getattr(args, "use_sim_time", False) else None)
             what = "all topics" if args.all else ", ".join(args.topics)
             sys.stderr.write(f"Recording {what} to {writer.directory} (Ctrl-C to stop)\n")
             deadline = None if args.duration is None else time.monotonic() + args.duration
@@ -109,7 +110,7 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 def cmd_play(args: argparse.Namespace) -> int:
     """``play BAG [--rate R] [--loop] [--topics T ...] [--start-offset S] [--clock]
-    [--wait-for-subscribers S]``."""
+    [--wait-for-subscribers S] [--delay S]``."""
     from wheelrail_monitor.bag.player import Player
     from wheelrail_monitor.bag.reader import BagReader
 
@@ -118,7 +119,8 @@ def cmd_play(args: argparse.Namespace) -> int:
         with _stop_on_signals(lambda: player.stop() if player else None), _ros(PLAYER_NODE) as node:
             player = Player(node, reader, rate=args.rate, loop=args.loop, topics=args.topics,
                             start_offset=args.start_offset, clock=args.clock,
-                            wait_for_subscribers=getattr(args, "wait_for_subscribers", 0.0))
+                            wait_for_subscribers=getattr(args, "wait_for_subscribers", 0.0),
+                            startup_delay=getattr(args, "delay", 0.5))
             n = player.run()
             time.sleep(0.2)  # let reliable publishers deliver what is still queued
     sys.stderr.write(f"Played {n} messages from {reader.path}\n")

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from typing import Any, TypeVar
 
 from wheelrail_monitor.errors import ConfigError, WheelrailError
-from wheelrail_monitor.rosutil import confine_dds_env
+from wheelrail_monitor.rosutil import confine_dds_env, qos_by_role
 
 import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
@@ -30,7 +30,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
 
 __all__ = [
     "QOS",
@@ -55,24 +55,8 @@ OK, WARN, ERROR, STALE = (int.from_bytes(b, "little") for b in (
 LEVEL_NAMES = {OK: "OK", WARN: "WARN", ERROR: "ERROR", STALE: "STALE"}
 
 
-def _qos(reliability: ReliabilityPolicy, depth: int) -> QoSProfile:
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=reliability,
-                      durability=DurabilityPolicy.VOLATILE)
-
-
-#: QoS per topic of the graph (docs/ros_interface.md, "QoS of the node graph").
-QOS: dict[str, QoSProfile] = {
-    # IMU stream: best effort (sensor data, REP 2003), a deep queue so that a draining
-    # subscriber loses nothing through a scheduling stall of up to 0.5 s at 1 kHz.
-    "imu": _qos(ReliabilityPolicy.BEST_EFFORT, 500),
-    # The traction control loop: every sample matters and the simulator waits for the reply.
-    "control": _qos(ReliabilityPolicy.RELIABLE, 50),
-    # Internal estimator topics (residual batches, windowed RMS): reliable, no loss.
-    "internal": _qos(ReliabilityPolicy.RELIABLE, 50),
-    # Outputs for people and tools: reliable, keep last 10.
-    "output": _qos(ReliabilityPolicy.RELIABLE, 10),
-    "diagnostics": _qos(ReliabilityPolicy.RELIABLE, 10),
-}
+#: QoS per role of the graph's topics: the one table of ``rosutil`` (docs/ros_interface.md).
+QOS: dict[str, QoSProfile] = qos_by_role()
 
 
 def stamp_to_float(stamp: TimeMsg) -> float:

@@ -5,7 +5,7 @@ Subscribes
 * ``/estimator/residual_rms`` (``std_msgs/Float64MultiArray`` ``[t, r_1..r_4, full]``, reliable);
 * ``/traction/torque`` (``geometry_msgs/WrenchStamped``, ``wrench.torque.y`` [N m], reliable):
   the torque, stamped with the sample it answers; windowed by stamp;
-* ``/traction/torque_cmd`` (``std_msgs/Float64``): used only while no stamped torque arrives
+* ``/traction/torque_cmd`` (``std_msgs/Float64``): used only if no stamped torque ever arrives
   (e.g. a bag from another controller); such values are stamped on receipt with the last
   residual time.
 
@@ -64,7 +64,7 @@ class FisEstimatorNode(GraphNode):
         self.rate = P.float_("rate", 200.0, "IMU sampling rate [Hz]", 10.0, 2000.0)
         self.control_rate = P.float_("control_rate", 200.0, "traction control rate [Hz]", 1.0, 2000.0)
         self.torque_window = P.float_("torque_window", 0.25, "averaging window of the torque input [s]", 0.0, 10.0)
-        self.torque_wait = P.float_("torque_wait", 0.5, "wall seconds a residual message waits for its torque",
+        self.torque_wait = P.float_("torque_wait", 1.0, "wall seconds a residual message waits for its torque",
                                     0.0, 10.0)
         self.low = P.float_("low_adhesion_threshold", 0.08, "estimates below this are WARN (low adhesion)", 0.0, 1.0)
         self.stale_timeout = P.float_("stale_timeout", 0.5, "no input for this long (wall s) is STALE", 0.05, 60.0)
@@ -81,9 +81,12 @@ class FisEstimatorNode(GraphNode):
         self._stamped_msg = Vector3Stamped()
         self.create_subscription(Float64MultiArray, "/estimator/residual_rms", self._on_rms, QOS["internal"])
         self._stamped_topic = self.create_subscription(WrenchStamped, "/traction/torque", self._on_torque,
-                                                       QOS["control"]).topic_name
-        self.create_subscription(Float64, "/traction/torque_cmd", self._on_torque_cmd, QOS["control"])
+                                                       QOS["control_stream"]).topic_name
+        self.create_subscription(Float64, "/traction/torque_cmd", self._on_torque_cmd, QOS["control_stream"])
         self._torques: deque[tuple[float, float]] = deque()
+        self._stamped_checked = -math.inf
+        self._stamped_ever = False
+        self._stamped_present = False
         self._t_torque = -math.inf        # newest torque stamp seen
         self._stamped_seen = 0.0          # wall time of the last stamped torque
         self._pending: deque[tuple[float, list[float], bool, float]] = deque()
@@ -103,12 +106,26 @@ class FisEstimatorNode(GraphNode):
         x = msg.wrench.torque.y
         if not math.isfinite(x):
             return
+        if not self._stamped_ever:
+            # From the first stamped torque on only stamped torques count: forget any value
+            # the unstamped fallback may have taken while the stamped publisher was not yet
+            # discovered (it would carry a made-up stamp).
+            self._stamped_ever = True
+            self._torques.clear()
+            self._t_torque = -math.inf
         self._stamped_seen = time.monotonic()
         self._add_torque(stamp_to_float(msg.header.stamp), x * self._norm)
 
+    def _stamped_source(self) -> bool:
+        """Whether a stamped torque publisher exists (graph looked up at most once a second)."""
+        now = time.monotonic()
+        if now - self._stamped_checked > 1.0:
+            self._stamped_checked = now
+            self._stamped_present = self.count_publishers(self._stamped_topic) > 0
+        return self._stamped_present
+
     def _on_torque_cmd(self, msg: Float64) -> None:
-        if (time.monotonic() - self._stamped_seen < 1.0 or not math.isfinite(msg.data)
-                or self.count_publishers(self._stamped_topic) > 0):
+        if self._stamped_ever or not math.isfinite(msg.data) or self._stamped_source():
             return
         t = self._t_rms if self._t_rms > -math.inf else 0.0
         self._add_torque(max(t, self._t_torque), msg.data * self._norm)

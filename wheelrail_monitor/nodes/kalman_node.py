@@ -64,8 +64,9 @@ class KalmanBankNode(GraphNode):
 
         self.pub = self.create_publisher(Float64MultiArray, "/estimator/residuals", QOS["internal"])
         self.sub_imu = self.draining(Imu, "/wheelset/imu", QOS["imu"], self._queue_imu, None)
-        self.sub_speed = self.draining(TwistStamped, "/vehicle/speed", QOS["control"], self._on_speed, None)
-        self.speed_wait = P.float_("speed_wait", 0.2, "wall seconds an IMU sample waits for its speed", 0.0, 10.0)
+        self.sub_speed = self.draining(TwistStamped, "/vehicle/speed", QOS["control_stream"], self._on_speed,
+                                       None)
+        self.speed_wait = P.float_("speed_wait", 1.0, "wall seconds an IMU sample waits for its speed", 0.0, 10.0)
         self.create_timer(poll, self._drain, clock=steady_clock())
         self.speed = self.default_speed
         self._speeds: deque[tuple[float, float]] = deque()
