@@ -23,10 +23,12 @@ Choices (gaps the paper leaves; see ``docs/estimator.md``)
   with ``N = -v Omega_r`` and intensity ``pi A_a v`` (the low-frequency asymptote of the
   alignment spectrum in ``track.py``) scaled by ``track_noise_scale``, plus a small model-error
   intensity on the lateral and yaw accelerations (``model_noise``); measurement noise from the
-  IMU model. The two process-noise intensities are tuning: with the physical track intensity
-  every filter explains the data through its track state and the residuals hardly differ; the
-  defaults (1 % of it, 1e-6) came from a sweep that maximised the separation of the residual
-  patterns between rail conditions (``docs/estimator.md``). Exact
+  IMU model. The two process-noise intensities are tuning. The model-error intensity sets how
+  far the residual patterns of different rail conditions separate (a sweep in
+  ``docs/estimator.md``: about 3 at 1e-4, 4-5 at the default 1e-6, in units of the seed
+  spread); the track intensity hardly matters at the saturated operating point, where the
+  tangent g11 and with it the track's path into the measurements nearly vanish (1 % of the
+  physical intensity is kept as the default; 1 to 0.001 measured alike). Exact
   discretisation at the IMU rate (``scipy.linalg.expm``, Van Loan for the noise), steady-state
   gains from the discrete algebraic Riccati equation (``scipy.linalg.solve_discrete_are``).
 * **Speed**: A depends on v. Gains are scheduled on a speed grid (``speed_step``, default
@@ -59,6 +61,9 @@ __all__ = ["DESIGN_CURVES", "BankConfig", "FilterDesign", "Gains", "KalmanBank",
 DESIGN_CURVES: tuple[str, ...] = ("C_A", "C_C", "C_H", "C_F")
 N_X = 5
 N_Z = 2
+#: Gain schedules by design (parameters, IMU, bank config, track, design points): shared by all
+#: banks of the same design in a process, so that batch runs do not redesign per call.
+_GAIN_CACHES: dict[tuple[object, ...], dict[int, "Gains"]] = {}
 
 
 @dataclass(frozen=True, slots=True)
@@ -198,7 +203,9 @@ class KalmanBank:
         self.n = len(self.designs)
         self.dt = 1.0 / imu.rate
         self.R = np.diag([imu.gyro_sigma ** 2, imu.accel_sigma ** 2])
-        self._cache: dict[int, Gains] = {}
+        # Gains depend only on the design inputs: banks of the same design share one cache.
+        key = (params, imu, self.config, track, self.designs)
+        self._cache: dict[int, Gains] = _GAIN_CACHES.setdefault(key, {})
         # Preallocated per-sample buffers.
         self._x = np.zeros((self.n, N_X))
         self._xp = np.zeros((self.n, N_X))
