@@ -90,8 +90,11 @@ node = rclpy.create_node("bench_bare_sub")
 qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=500, reliability=ReliabilityPolicy.BEST_EFFORT,
                  durability=DurabilityPolicy.VOLATILE)
 n = 0
+first = None
 def cb(msg):
-    global n
+    global n, first
+    if first is None:
+        first = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
     n += 1
 node.create_subscription(Imu, "/wheelset/imu", cb, qos)
 ex = SingleThreadedExecutor()
@@ -100,7 +103,7 @@ try:
     ex.spin()
 except (KeyboardInterrupt, ExternalShutdownException):
     pass
-print(json.dumps({"received": n}), flush=True)
+print(json.dumps({"received": n, "first_stamp": first}), flush=True)
 """
 
 BARE_PUB = r"""
@@ -516,13 +519,20 @@ def run_once(rate: float, duration: float, domain: int, curve: str, tmp: Path, *
     os.environ["ROS_DOMAIN_ID"] = str(domain)
 
     bench = BenchNode(domain)
-    bare_sub = _start([sys.executable, "-c", BARE_SUB], env, tmp / f"bare_sub_{rate:g}.out")
     bare_pub = _start([sys.executable, "-c", BARE_PUB, str(rate)], env, tmp / f"bare_pub_{rate:g}.out")
     run_cmd = [sys.executable, "-m", "wheelrail_monitor", "run", "--params", str(params_file),
                *[x for f in extra_params for x in ("--params", str(f))], "--curve", curve,
                "--duration", f"{duration:g}", "--speedup", "1", "--quiet"]
     load0 = os.getloadavg()
     run = _start(run_cmd, env, tmp / f"run_{rate:g}.out")
+    # bare_sub joins only once kalman_bank's IMU reader is on the graph: `run` (and the
+    # simulator's wait_for_subscribers) count *any* subscriber of /wheelset/imu, so an earlier
+    # bare_sub would let the scenario start before kalman_bank is matched.
+    t_wait = time.monotonic() + 90
+    while time.monotonic() < t_wait and run.poll() is None and not any(
+            i.node_name.startswith("kalman_bank") for i in bench.node.get_subscriptions_info_by_topic("/wheelset/imu")):
+        time.sleep(0.05)
+    bare_sub = _start([sys.executable, "-c", BARE_SUB], env, tmp / f"bare_sub_{rate:g}.out")
     samples: list[tuple[float, float, dict[str, tuple[int, ProcSample]]]] = []  # (wall, clock, role -> (pid, s))
     fixed = {"run": run.pid, "bare_sub": bare_sub.pid, "bare_pub": bare_pub.pid, "bench": os.getpid()}
     profiles: list[subprocess.Popen[bytes]] = []
@@ -699,6 +709,8 @@ def analyse(rate: float, duration: float, obs: Observations, samples: list[Any],
     hops = {
         "imu_published": n_pub,
         "imu_bare_sub": sub_res.get("received"),
+        "imu_bare_sub_expected": (n_pub - int(round(sub_res["first_stamp"] * rate)) + 1
+                                  if sub_res.get("first_stamp") is not None else None),
         "kalman_accepted": int(kb["accepted"]) if "accepted" in kb else None,
         "kalman_rejected": rejected,
         "kalman_resets": kb.get("resets"),
@@ -902,6 +914,7 @@ def print_report(results: list[dict[str, Any]], out: Any = sys.stdout) -> None:
     w(f"\n== messages per hop (whole run) ==\n{'':44}{hdr}\n")
     rows = [("IMU published by wheelset_sim", "imu_published", "d"),
             ("IMU received by bare_sub (2nd reader)", "imu_bare_sub", "d"),
+            ("  published since its first sample", "imu_bare_sub_expected", "d"),
             ("IMU accepted by kalman_bank (last 1 Hz diag)", "kalman_accepted", "d"),
             ("residual rows seen (/estimator/residuals)", "residual_rows", "d"),
             ("IMU samples lost before kalman_bank", "imu_lost_before_kalman", "d"),
