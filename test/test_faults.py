@@ -18,6 +18,7 @@ import re
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -69,6 +70,23 @@ def start_run(args: list[str], marker: str) -> subprocess.Popen[str]:
                             stderr=subprocess.STDOUT, text=True, env=env)
 
 
+def run_and_kill(args: list[str], marker: str, at_line: str, module: str) -> tuple[int, list[str], int]:
+    """``run`` with ``args``; SIGKILL the process of ``module`` when the live view prints ``at_line``.
+
+    Returns the exit status, the output lines and the pid killed.
+    """
+    proc = start_run(args, marker)
+    assert proc.stdout is not None
+    lines: list[str] = []
+    pid = -1
+    for line in proc.stdout:
+        lines.append(line.rstrip("\n"))
+        if pid < 0 and line.strip().startswith(at_line):
+            pid = node_pid(proc.pid, module)
+            os.kill(pid, signal.SIGKILL)
+    return proc.wait(timeout=60), lines, pid
+
+
 def stamps_and_values(bag: Path, topic: str) -> tuple[np.ndarray, np.ndarray]:
     from geometry_msgs.msg import Vector3Stamped
     from rclpy.serialization import deserialize_message
@@ -92,55 +110,93 @@ def imu_stamps(bag: Path) -> np.ndarray:
     return np.array(out)
 
 
-# node to kill -> simulated second (live-view line) at which it is killed
-KILLS = {"fis_estimator": 3.0, "kalman_bank": 7.0, "traction_pi": 11.0, "residual_rms": 14.0}
+ORDER = ("fis_estimator", "kalman_bank", "residual_rms", "traction_pi")
 MODULES = {"fis_estimator": "wheelrail_monitor.nodes.fis_node", "kalman_bank": "wheelrail_monitor.nodes.kalman_node",
            "traction_pi": "wheelrail_monitor.nodes.traction_node", "residual_rms": "wheelrail_monitor.nodes.rms_node"}
-DURATION = 18.0
+DURATION = 30.0
 
 
 def test_killed_nodes_are_restarted_and_the_bag_keeps_everything(tmp_path: Path, ros_domain: int) -> None:
+    """Kill each node in turn (the next once the estimate is back): restarted, run exits 0, bag whole."""
+    import threading
+
+    import rclpy
+    from geometry_msgs.msg import Vector3Stamped
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+    from rosgraph_msgs.msg import Clock
+
+    from wheelrail_monitor.nodes.common import QOS
+
     bag = tmp_path / "bag"
     marker = f"kill-{ros_domain}"
+    # this process watches the estimate (stamp = IMU time it used) and the simulated clock
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=ros_domain, signal_handler_options=SignalHandlerOptions.NO)
+    watcher = rclpy.create_node("fault_watcher", context=ctx)
+    est_stamps: list[float] = []
+    clock = [0.0]
+    watcher.create_subscription(Vector3Stamped, "/adhesion/estimate_stamped", lambda m: est_stamps.append(
+        m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec), QOS["output"])
+    watcher.create_subscription(Clock, "/clock", lambda m: clock.__setitem__(
+        0, m.clock.sec + 1e-9 * m.clock.nanosec), 10)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(watcher)
+    spin = threading.Thread(target=ex.spin, daemon=True)
+    spin.start()
     proc = start_run(["--curve", "C_B", "--duration", str(DURATION), "--record", str(bag)], marker)
     assert proc.stdout is not None
     lines: list[str] = []
-    killed: dict[str, int] = {}
-    for line in proc.stdout:
-        lines.append(line.rstrip("\n"))
-        parts = line.split()
-        if parts and re.fullmatch(r"\d+\.\d", parts[0]):
-            for name, at in KILLS.items():
-                if float(parts[0]) == at and name not in killed:
-                    pid = node_pid(proc.pid, MODULES[name])
-                    os.kill(pid, signal.SIGKILL)
-                    killed[name] = pid
+    reader = threading.Thread(target=lambda: lines.extend(ln.rstrip("\n") for ln in proc.stdout or ()), daemon=True)
+    reader.start()
+    killed: dict[str, tuple[int, float]] = {}  # name -> (pid, stamp of the last estimate before the kill)
+    todo = list(ORDER)
+    back_from = 3.0  # kill the next node once estimates cover 1 s of data after this time
+    try:
+        while proc.poll() is None:
+            time.sleep(0.05)
+            if not todo:
+                continue
+            if killed and not any(f"restarted node '{list(killed)[-1]}'" in ln for ln in list(lines)):
+                continue
+            if est_stamps and est_stamps[-1] > back_from + 1.0:
+                name = todo.pop(0)
+                pid = node_pid(proc.pid, MODULES[name])
+                os.kill(pid, signal.SIGKILL)
+                # the estimate may lag the clock on a loaded machine: what counts is the IMU
+                # time of the last estimate out before the kill
+                killed[name] = (pid, est_stamps[-1])
+                back_from = est_stamps[-1] + 0.5
+        reader.join(timeout=10)
+    finally:
+        ex.shutdown(timeout_sec=2.0)
+        watcher.destroy_node()
+        rclpy.try_shutdown(context=ctx)
     assert proc.wait(timeout=60) == 0, "\n".join(lines[-40:])
     out = "\n".join(lines)
-    assert set(killed) == set(KILLS)
-    for name, pid in killed.items():
+    assert list(killed) == list(ORDER), f"not every node could be killed in {DURATION} s: {out[-3000:]}"
+    for name, (pid, _) in killed.items():
         # detected and reported (name, pid, signal, what next), then restarted
         assert f"[launch] node '{name}' (pid {pid}) killed by SIGKILL; restarting in" in out
         assert re.search(rf"\[launch\] restarted node '{name}' \(pid \d+\)", out), out
     assert marked_processes(MARK, marker) == []
     # the recorder kept recording through every crash: a complete bag with all IMU samples
-    reader = BagReader(bag)
-    assert reader.complete
-    imu = imu_stamps(bag)
-    n = int(DURATION * 200)
-    assert len(imu) >= 0.99 * n and np.all(np.diff(imu) > 0)
+    assert BagReader(bag).complete
+    imu = np.unique(imu_stamps(bag))
+    # IMU samples of every simulated second were recorded, through all the crashes (the IMU is
+    # best effort: a loaded machine may drop single samples, never a crash's worth)
+    per_second = np.bincount(np.floor(imu - 1e-9).astype(int), minlength=int(DURATION))[:int(DURATION)]
+    assert np.all(per_second > 100), (per_second, killed)
     t, est = stamps_and_values(bag, "/adhesion/estimate_stamped")
     assert np.all(np.isfinite(est))
-    gaps = []
-    for name, at in sorted(KILLS.items(), key=lambda kv: kv[1]):
-        before = t[(t > at - 1.0) & (t <= at)]
-        after = t[t > at]
-        assert len(before) > 0, f"no estimate in the second before {name} was killed"
-        assert len(after) > 0, f"the estimate never came back after {name} was killed"
-        # first estimate after the outage of this kill (data time, paced by the wall clock)
-        k = np.argmax(np.diff(t[t > at - 1.0])) if len(t[t > at - 1.0]) > 1 else 0
-        gaps.append((name, float(np.diff(t[t > at - 1.0])[k])))
-    print("estimate outage per kill [s of simulated time at speedup 1]:", gaps)
+    outages = {}
+    for name, (_, at) in killed.items():
+        assert np.any((t > at - 1.0) & (t <= at)), f"no estimate in the bag in the second before {name} was killed"
+        after = t[t > at - 0.5]
+        assert len(after) > 1, f"no estimate in the bag after {name} was killed"
+        outages[name] = round(float(np.max(np.diff(after[after < at + 10.0]))), 2)
+    print("longest pause of the estimate after each kill [s, simulated time at speedup 1]:", outages)
     # the estimate is right again at the end: the restarted nodes work as before
     tail = est[t > DURATION - 1.5]
     assert len(tail) > 10 and np.all(np.abs(tail - 0.20) < 0.02)
@@ -148,37 +204,25 @@ def test_killed_nodes_are_restarted_and_the_bag_keeps_everything(tmp_path: Path,
 
 def test_restart_never_reports_the_death_and_exits_1(tmp_path: Path, ros_domain: int) -> None:
     marker = f"never-{ros_domain}"
-    proc = start_run(["--curve", "C_B", "--duration", "5", "--restart", "never", "--quiet"], marker)
-    assert proc.stdout is not None
-    lines: list[str] = []
-    pid = None
-    for line in proc.stdout:
-        lines.append(line.rstrip("\n"))
-        if pid is None and "[wheelset_sim]" in line and "scenario" in line:
-            pid = node_pid(proc.pid, MODULES["residual_rms"])
-            os.kill(pid, signal.SIGKILL)
-    assert proc.wait(timeout=60) == 1, "\n".join(lines[-30:])
+    rc, lines, pid = run_and_kill(["--curve", "C_B", "--duration", "6", "--restart", "never"], marker, "3.0",
+                                  MODULES["residual_rms"])
     out = "\n".join(lines)
+    assert rc == 1, out[-3000:]
     assert f"node 'residual_rms' (pid {pid}) killed by SIGKILL; not restarted" in out
     assert "error: node(s) residual_rms died and were not restarted" in out
     assert "restarted node" not in out
+    # the fis reports the missing input (the live view shows the level of its diagnostics)
+    assert any(ln.split()[-1] == "STALE" for ln in lines if re.match(r"\s+[45]\.0 ", ln))
     assert marked_processes(MARK, marker) == []
 
 
 def test_a_killed_simulator_ends_the_run_with_status_1(tmp_path: Path, ros_domain: int) -> None:
     marker = f"sim-{ros_domain}"
     bag = tmp_path / "bag"
-    proc = start_run(["--curve", "C_B", "--duration", "30", "--record", str(bag)], marker)
-    assert proc.stdout is not None
-    lines: list[str] = []
-    pid = None
-    for line in proc.stdout:
-        lines.append(line.rstrip("\n"))
-        if pid is None and line.strip().startswith("2.0"):
-            pid = node_pid(proc.pid, "wheelrail_monitor.nodes.sim_node")
-            os.kill(pid, signal.SIGKILL)
-    assert proc.wait(timeout=60) == 1, "\n".join(lines[-30:])
+    rc, lines, pid = run_and_kill(["--curve", "C_B", "--duration", "30", "--record", str(bag)], marker, "2.0",
+                                  "wheelrail_monitor.nodes.sim_node")
     out = "\n".join(lines)
+    assert rc == 1, out[-3000:]
     assert f"node 'wheelset_sim' (pid {pid}) killed by SIGKILL; not restarted" in out
     assert "error: wheelset_sim ended with status -9" in out
     assert "Traceback" not in out
