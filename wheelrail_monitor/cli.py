@@ -68,16 +68,6 @@ def _count(text: str) -> int:
     return n
 
 
-def _count(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if n < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0: {text!r}")
-    return n
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The full argument parser (also used by the docs and the tests)."""
     p = _Parser(prog=PROG, description="Wheel-rail adhesion condition monitoring (ROS 2 Jazzy).")
@@ -100,10 +90,6 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--physics-only", action="store_true",
                    help="no ROS: run the simulator and controller core and print a table")
     r.add_argument("--quiet", action="store_true", help="no live view, summary only")
-    r.add_argument("--restart", choices=("on-failure", "never"), default="on-failure",
-                   help="what to do when a node process dies (default: restart it, the monitor keeps running)")
-    r.add_argument("--max-restarts", type=_count, default=3, metavar="N",
-                   help="restarts allowed per node under --restart on-failure (default 3)")
     r.add_argument("--restart", choices=("on-failure", "never"), default="on-failure",
                    help="what to do when a node process dies (default: restart it, the monitor keeps running)")
     r.add_argument("--max-restarts", type=_count, default=3, metavar="N",
