@@ -702,6 +702,19 @@ def analyse(rate: float, duration: float, obs: Observations, samples: list[Any],
     uniq = np.unique(grid)
     expected = np.arange(1, n_pub + 1)
     missing = np.setdiff1d(expected, uniq)
+    # Each lost run against what the simulator and kalman_bank were doing then: the simulator's
+    # pace (simulated s per wall s) and kalman_bank's CPU share over +-0.2 s of wall time.
+    sw = np.array([x[0] for x in samples])
+    sc = np.array([x[1] for x in samples])
+    kt = np.array([x[2]["kalman_bank"][1].total if "kalman_bank" in x[2] else np.nan for x in samples], dtype=float)
+    loss_context = []
+    for k0, n in _blocks(missing):
+        t0 = k0 / rate
+        j = int(np.searchsorted(sc, t0))
+        a, b = max(0, j - 2), min(len(sc) - 1, j + 2)
+        if b > a and sw[b] > sw[a]:
+            loss_context.append({"first": k0, "lost": n, "t": t0, "sim_pace": float((sc[b] - sc[a]) / (sw[b] - sw[a])),
+                                 "kalman_core": float((kt[b] - kt[a]) / CLK_TCK / (sw[b] - sw[a]))})
     kb = obs.diag.get("wheelrail_monitor: kalman_bank", {})
     rejected = {k: v for k, v in kb.items() if k.startswith("rejected")}
     fis = obs.diag.get("wheelrail_monitor: adhesion", {})
@@ -719,6 +732,8 @@ def analyse(rate: float, duration: float, obs: Observations, samples: list[Any],
         "imu_lost_before_kalman": int(missing.size),
         "first_missing": [int(x) for x in missing[:10]],
         "missing_blocks": _blocks(missing),
+        "loss_context": loss_context,
+        "lost_in_catch_up": int(sum(c["lost"] for c in loss_context if c["sim_pace"] > 1.2)),
         "residual_batches": obs.residual_batches,
         "residual_batches_expected": len(obs.residual_stamps) / dec,
         "rms_messages": len(obs.rms),
@@ -930,6 +945,8 @@ def print_report(results: list[dict[str, Any]], out: Any = sys.stdout) -> None:
     w(f"{'lost IMU runs (count, longest)':44}" + "".join(
         f"{str(len(r['hops']['missing_blocks'])) + ', ' + str(max((b[1] for b in r['hops']['missing_blocks']), default=0)):>14}"
         for r in results) + "\n")
+    w(f"{'  of them while the sim caught up (> 1.2x)':44}" + "".join(
+        f"{r['hops']['lost_in_catch_up']:>14}" for r in results) + "\n")
     w(f"{'kalman_bank rejections':44}" + "".join(
         f"{(sum(int(v) for v in r['hops']['kalman_rejected'].values()) if r['hops']['kalman_rejected'] else 0):>14}"
         for r in results) + "\n")
