@@ -223,6 +223,22 @@ c1, p1, w1 = n, time.process_time(), time.monotonic()
 print(json.dumps({"mode": mode, "count": c1 - c0, "cpu_s": p1 - p0, "wall_s": w1 - w0}), flush=True)
 """
 
+#: With ``--executor events``: put first on the PYTHONPATH of ``run`` and of every node process,
+#: so that ``SingleThreadedExecutor(context=...)`` (what ``nodes/common.spin_nodes`` and the entry
+#: script create) yields rclpy's EventsExecutor: the graph as it would run with proposal 1 of
+#: docs/bench_graph.md, without changing its code.
+EVENTS_SHIM = r"""
+import os
+if os.environ.get("BENCH_GRAPH_EXECUTOR") == "events":
+    import rclpy.executors as _executors
+    from rclpy.experimental import EventsExecutor as _EventsExecutor
+
+    def _events_executor(*args, context=None, **kwargs):
+        return _EventsExecutor(context=context)
+
+    _executors.SingleThreadedExecutor = _events_executor
+"""
+
 PROBE_MODES = {  # mode: what it measures
     "sub-st": "subscription callback per message, SingleThreadedExecutor (the bare_sub baseline)",
     "sub-ev": "subscription callback per message, rclpy.experimental.EventsExecutor",
@@ -506,7 +522,7 @@ def pick_domain(first: int, candidates: Sequence[int]) -> int:
 
 
 def run_once(rate: float, duration: float, domain: int, curve: str, tmp: Path, *,
-             extra_params: Sequence[Path] = (),
+             extra_params: Sequence[Path] = (), executor: str = "default",
              profile_dir: Path | None = None, py_spy: str | None = None, raw_dir: Path | None = None
              ) -> dict[str, Any]:
     """One benchmark run at IMU rate ``rate``; returns every figure (see module docstring)."""
@@ -524,7 +540,14 @@ def run_once(rate: float, duration: float, domain: int, curve: str, tmp: Path, *
                *[x for f in extra_params for x in ("--params", str(f))], "--curve", curve,
                "--duration", f"{duration:g}", "--speedup", "1", "--quiet"]
     load0 = os.getloadavg()
-    run = _start(run_cmd, env, tmp / f"run_{rate:g}.out")
+    run_env = dict(env)
+    if executor == "events":
+        shim = tmp / "events_shim"
+        shim.mkdir(exist_ok=True)
+        (shim / "sitecustomize.py").write_text(EVENTS_SHIM, encoding="utf-8")
+        run_env["PYTHONPATH"] = os.pathsep.join([str(shim), *filter(None, [env.get("PYTHONPATH")])])
+        run_env["BENCH_GRAPH_EXECUTOR"] = "events"
+    run = _start(run_cmd, run_env, tmp / f"run_{rate:g}.out")
     # bare_sub joins only once kalman_bank's IMU reader is on the graph: `run` (and the
     # simulator's wait_for_subscribers) count *any* subscriber of /wheelset/imu, so an earlier
     # bare_sub would let the scenario start before kalman_bank is matched.
@@ -1034,6 +1057,8 @@ def main() -> int:
                     help="further params file(s) for the graph, over the bench's own (to try a change)")
     ap.add_argument("--nice", type=int, default=None,
                     help="run this bench and everything it starts at this nice value (e.g. -10, root only)")
+    ap.add_argument("--executor", choices=("default", "events"), default="default",
+                    help="events: run the graph on rclpy.experimental.EventsExecutor (a sitecustomize shim)")
     ap.add_argument("--no-probes", action="store_true", help="skip the executor comparison")
     ap.add_argument("--probe-rate", type=float, default=1000.0, help="Imu rate of the executor comparison [Hz]")
     ap.add_argument("--raw", type=Path, default=None, help="save the (wall, clock) and estimate pairs as .npz here")
@@ -1043,13 +1068,15 @@ def main() -> int:
     raw = os.environ.get("ROS_DOMAIN_ID", "").strip()
     domain = int(raw) if raw else 171
     print(f"bench_graph: {', '.join(f'{r:g}' for r in args.rates)} Hz IMU, {args.duration:g} s each, curve "
-          f"{args.curve}, ROS_DOMAIN_ID={domain}, {os.cpu_count()} CPUs, nice {os.getpriority(os.PRIO_PROCESS, 0)}",
+          f"{args.curve}, ROS_DOMAIN_ID={domain}, {os.cpu_count()} CPUs, nice {os.getpriority(os.PRIO_PROCESS, 0)}, "
+          f"graph executor {args.executor}",
           flush=True)
     results = []
     with tempfile.TemporaryDirectory(prefix="bench_graph_") as tmp:
         for rate in args.rates:
             domain = pick_domain(domain, DOMAINS)
             res = run_once(rate, args.duration, domain, args.curve, Path(tmp), extra_params=args.params,
+                           executor=args.executor,
                            profile_dir=args.profile,
                            py_spy=args.py_spy, raw_dir=args.raw)
             results.append(res)
