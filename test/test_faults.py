@@ -183,7 +183,10 @@ def test_killed_nodes_are_restarted_and_the_bag_keeps_everything(tmp_path: Path,
     assert marked_processes(MARK, marker) == []
     # the recorder kept recording through every crash: a complete bag with all IMU samples
     assert BagReader(bag).complete
-    imu = np.unique(imu_stamps(bag))
+    recorded = imu_stamps(bag)
+    imu = np.unique(recorded)
+    assert len(imu) == len(recorded)  # no message recorded twice
+    assert len(imu) >= 0.99 * DURATION * 200
     # IMU samples of every simulated second were recorded, through all the crashes (the IMU is
     # best effort: a loaded machine may drop single samples, never a crash's worth)
     per_second = np.bincount(np.floor(imu - 1e-9).astype(int), minlength=int(DURATION))[:int(DURATION)]

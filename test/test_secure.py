@@ -53,12 +53,17 @@ def children(pid: int) -> list[int]:
     return out
 
 
-def test_every_process_of_run_is_confined_to_this_host(tmp_path: Path, ros_domain: int) -> None:
+def test_every_process_of_run_is_confined_to_this_host_and_the_bag_stays_in_its_directory(
+        tmp_path: Path, ros_domain: int) -> None:
     env = dict(os.environ, WHEELRAIL_TEST_SECURE=str(ros_domain))
     env.pop(DISCOVERY_RANGE_VAR)  # the user has not chosen: run must confine every process
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "unrelated.txt").write_text("keep")
+    before = set(tmp_path.rglob("*"))
     proc = subprocess.Popen([sys.executable, "-m", "wheelrail_monitor", "run", "--curve", "C_B", "--duration", "30",
-                             "--quiet", "--record", str(tmp_path / "bag")], env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+                             "--quiet", "--record", str(out / "sub" / ".." / "bag")], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 60.0
         kids: list[int] = []
@@ -67,6 +72,8 @@ def test_every_process_of_run_is_confined_to_this_host(tmp_path: Path, ros_domai
             time.sleep(0.05)
         assert len(kids) >= 6
         envs = {pid: environ_of(pid) for pid in kids}
+        while not (out / "bag" / "bag_0.mcap").exists() and time.monotonic() < deadline:
+            time.sleep(0.05)  # the recorder has opened its bag
     finally:
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=30)
@@ -74,6 +81,12 @@ def test_every_process_of_run_is_confined_to_this_host(tmp_path: Path, ros_domai
         assert e.get(DISCOVERY_RANGE_VAR) == "LOCALHOST", (pid, e.get(DISCOVERY_RANGE_VAR))
         assert e.get("ROS_DOMAIN_ID") == str(ros_domain)
     assert marked_processes("WHEELRAIL_TEST_SECURE", str(ros_domain)) == []
+    # the bag (finalised by Ctrl-C) is the only thing written, inside the given directory
+    new = set(tmp_path.rglob("*")) - before
+    bag = out / "bag"
+    assert all(q == bag or bag in q.parents or q == out / "bag.png" for q in new), sorted(map(str, new))
+    assert {q.name for q in bag.iterdir()} == {"metadata.yaml", "bag_0.mcap"}
+    assert (out / "unrelated.txt").read_text() == "keep"
 
 
 def _run_specs(tmp_path: Path) -> list[NodeSpec]:
@@ -108,22 +121,6 @@ def test_an_explicit_discovery_range_is_respected(tmp_path: Path, given: str | N
     with pg:
         assert pg.wait(timeout=30.0)
     assert lines == [expected]
-
-
-def test_run_writes_the_bag_only_inside_the_given_directory(tmp_path: Path, ros_domain: int) -> None:
-    out = tmp_path / "out"
-    out.mkdir()
-    (out / "unrelated.txt").write_text("keep")
-    before = {p for p in tmp_path.rglob("*")}
-    p = subprocess.run([sys.executable, "-m", "wheelrail_monitor", "run", "--curve", "C_A", "--duration", "2",
-                        "--speedup", "4", "--quiet", "--record", str(out / "sub" / ".." / "bag")],
-                       capture_output=True, text=True, timeout=120)
-    assert p.returncode == 0, p.stderr[-2000:]
-    new = {q for q in tmp_path.rglob("*")} - before
-    bag = out / "bag"
-    assert all(q == bag or bag in q.parents or q == out / "bag.png" for q in new), sorted(map(str, new))
-    assert {q.name for q in bag.iterdir()} == {"metadata.yaml", "bag_0.mcap"}
-    assert (out / "unrelated.txt").read_text() == "keep"
 
 
 def test_record_never_overwrites_a_bag_without_force(tmp_path: Path, ros_domain: int) -> None:
