@@ -548,13 +548,12 @@ def run_once(rate: float, duration: float, domain: int, curve: str, tmp: Path, *
         run_env["PYTHONPATH"] = os.pathsep.join([str(shim), *filter(None, [env.get("PYTHONPATH")])])
         run_env["BENCH_GRAPH_EXECUTOR"] = "events"
     run = _start(run_cmd, run_env, tmp / f"run_{rate:g}.out")
-    # bare_sub joins only once kalman_bank's IMU reader is on the graph: `run` (and the
-    # simulator's wait_for_subscribers) count *any* subscriber of /wheelset/imu, so an earlier
-    # bare_sub would let the scenario start before kalman_bank is matched.
+    # bare_sub joins only once the scenario has started: `run` and the simulator's
+    # wait_for_subscribers count *any* subscriber of /wheelset/imu, so an earlier bare_sub can
+    # let the scenario start before kalman_bank's reader is matched (its first samples lost).
     t_wait = time.monotonic() + 90
-    while time.monotonic() < t_wait and run.poll() is None and not any(
-            i.node_name.startswith("kalman_bank") for i in bench.node.get_subscriptions_info_by_topic("/wheelset/imu")):
-        time.sleep(0.05)
+    while time.monotonic() < t_wait and run.poll() is None and bench.obs.clock_now <= 0.0:
+        time.sleep(0.02)
     bare_sub = _start([sys.executable, "-c", BARE_SUB], env, tmp / f"bare_sub_{rate:g}.out")
     samples: list[tuple[float, float, dict[str, tuple[int, ProcSample]]]] = []  # (wall, clock, role -> (pid, s))
     fixed = {"run": run.pid, "bare_sub": bare_sub.pid, "bare_pub": bare_pub.pid, "bench": os.getpid()}
