@@ -612,6 +612,15 @@ def _start_sim(node: Any, executor: Any, timeout: float = 10.0) -> None:
     node.destroy_client(cli)
 
 
+def _end_grace(plan: RunPlan) -> float:
+    """Wall seconds to wait for the last estimates after the scenario's end.
+
+    The last IMU sample has no speed message of its own stamp: kalman_bank filters it after
+    waiting ``speed_wait`` for one, so the wait covers that plus a second for the rest.
+    """
+    return 1.0 + float(plan.merged.get("kalman_bank", {}).get("speed_wait", 1.0))
+
+
 def run_graph(plan: RunPlan, out: TextIO = sys.stdout) -> int:
     """Run the graph as separate processes (see module docstring)."""
     import rclpy
@@ -647,7 +656,7 @@ def run_graph(plan: RunPlan, out: TextIO = sys.stdout) -> int:
                 out.write(f"error: {end_name} ended with status {ender.status()[end_name].returncode}; "
                           "the run is incomplete\n")
                 code = 1
-            deadline = time.monotonic() + 1.0
+            deadline = time.monotonic() + _end_grace(plan)
             while time.monotonic() < deadline:  # the last estimates of the scenario
                 ex.spin_once(timeout_sec=0.05)
         finally:
@@ -727,7 +736,7 @@ def run_single_process(plan: RunPlan, out: TextIO = sys.stdout) -> int:
             if sim is not None and sim.finished:
                 if not finished_at:
                     finished_at.append(time.monotonic())
-                return time.monotonic() - finished_at[0] > 1.0
+                return time.monotonic() - finished_at[0] > _end_grace(plan)
             return False
 
         spin_nodes([*nodes, view_node], stop_when=done)
