@@ -111,11 +111,14 @@ import json, signal, sys, time, rclpy
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu
 rate = float(sys.argv[1])
+topic = sys.argv[2] if len(sys.argv) > 2 else "/bench/imu"
+readers = int(sys.argv[3]) if len(sys.argv) > 3 else 1       # wait for this many readers
+duration = float(sys.argv[4]) if len(sys.argv) > 4 else 1e9  # then publish for this long [s]
 rclpy.init()
 node = rclpy.create_node("bench_bare_pub")
 qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=500, reliability=ReliabilityPolicy.BEST_EFFORT,
                  durability=DurabilityPolicy.VOLATILE)
-pub = node.create_publisher(Imu, "/bench/imu", qos)
+pub = node.create_publisher(Imu, topic, qos)
 stop = False
 def on_signal(*_):
     global stop
@@ -123,7 +126,7 @@ def on_signal(*_):
 signal.signal(signal.SIGINT, on_signal)
 signal.signal(signal.SIGTERM, on_signal)
 t_end = time.monotonic() + 30
-while not stop and pub.get_subscription_count() == 0 and time.monotonic() < t_end:
+while not stop and pub.get_subscription_count() < readers and time.monotonic() < t_end:
     time.sleep(0.05)
 m = Imu()
 m.header.frame_id = "wheelset_imu"
@@ -133,7 +136,7 @@ m.linear_acceleration_covariance[4] = 1e-2
 n, cpu_ns, wall_ns = 0, 0, 0
 t0 = time.monotonic()
 tc, pc = time.thread_time_ns, time.perf_counter_ns
-while not stop:
+while not stop and time.monotonic() - t0 < duration:
     target = t0 + (n + 1) / rate
     d = target - time.monotonic()
     if d > 0:
@@ -170,26 +173,6 @@ else:
     ex = SingleThreadedExecutor()
 ex.add_node(node)
 n = 0
-if mode == "pub":
-    pub = node.create_publisher(Imu, "/bench/probe_imu", qos)
-    m = Imu()
-    m.header.frame_id = "wheelset_imu"
-    m.orientation_covariance[0] = -1.0
-    t_end = time.monotonic() + 30
-    while pub.get_subscription_count() < int(sys.argv[5]) and time.monotonic() < t_end:
-        time.sleep(0.05)
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < warm + span + 3.0:
-        target = t0 + (n + 1) / rate
-        d = target - time.monotonic()
-        if d > 0:
-            time.sleep(d)
-        ns = time.time_ns()
-        m.header.stamp.sec, m.header.stamp.nanosec = divmod(ns, 1_000_000_000)
-        pub.publish(m)
-        n += 1
-    print(json.dumps({"mode": mode, "count": n}), flush=True)
-    sys.exit(0)
 def count(_m=None):
     global n
     n += 1
@@ -838,7 +821,8 @@ def run_probes(rate: float, domain: int, *, warm: float = 2.0, span: float = 10.
     procs = {m: subprocess.Popen([sys.executable, "-c", PROBE, m, str(rate), str(warm), str(span)], env=env,
                                  stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, start_new_session=True)
              for m in PROBE_MODES}
-    procs["pub"] = subprocess.Popen([sys.executable, "-c", PROBE, "pub", str(rate), str(warm), str(span), str(len(subs))],
+    procs["pub"] = subprocess.Popen([sys.executable, "-c", BARE_PUB, str(rate), "/bench/probe_imu", str(len(subs)),
+                                     str(warm + span + 3.0)],
                                     env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, start_new_session=True)
     out: dict[str, Any] = {}
     try:
