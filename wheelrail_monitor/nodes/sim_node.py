@@ -291,10 +291,12 @@ class WheelsetSimNode(GraphNode):
             self._publish_clock(s.t)
         if k % self._every_truth == 0:
             self.pub_truth.publish(Float64(data=float(s.true_adhesion)))
-        if k % self._every_control == 0 and k < self._n_total:
-            self._publish_speeds(s)
+        if k % self._every_control == 0:
+            # The last sample's speeds go out too (kalman_bank pairs every IMU sample with the
+            # speed of its stamp), but no torque reply is awaited: the scenario ends.
+            self._publish_speeds(s, await_reply=k < self._n_total)
 
-    def _publish_speeds(self, s: Sample | None) -> None:
+    def _publish_speeds(self, s: Sample | None, *, await_reply: bool = True) -> None:
         if s is None:
             t, wR, wL, v = 0.0, self.sim.x[0], self.sim.x[1], self.sim.x[3]
         else:
@@ -308,8 +310,8 @@ class WheelsetSimNode(GraphNode):
         self.pub_joint.publish(self._joint)
         self.pub_speed.publish(self._speed)
         self._sent_at = time.monotonic()
-        if not self.controller_lost and (self.count_publishers(self.sub_torque.topic_name) > 0
-                                         or self._stamped_controller()):
+        if await_reply and not self.controller_lost and (
+                self.count_publishers(self.sub_torque.topic_name) > 0 or self._stamped_controller()):
             self._awaiting = True
             self._await_since = self._sent_at
 
