@@ -101,6 +101,24 @@ def modal_run_batch(bank: Any, yaw_rate: NDArray[np.float64], lat_acc: NDArray[n
     return out
 
 
+_CPU_CODE = """
+import resource, sys
+from wheelrail_monitor.analyze import analyze
+analyze(sys.argv[1], sys.argv[2], force=True, plot_process=sys.argv[3] == "1", stream=open("/dev/null", "w"))
+me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+print(me.ru_utime + me.ru_stime, kids.ru_utime + kids.ru_stime)
+"""
+
+
+def _cpu(py: str, bag: Path, out: Path, *, plot_process: bool) -> tuple[float, float]:
+    """(CPU s of the analyzing process from its start, CPU s of its plot process)."""
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    p = subprocess.run([py, "-c", _CPU_CODE, str(bag), str(out), "1" if plot_process else "0"],
+                       capture_output=True, text=True, env=env, cwd=REPO, check=True)
+    a, b = p.stdout.split()
+    return float(a), float(b)
+
+
 def _wall(cmd: list[str]) -> float:
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     t0 = time.perf_counter()
@@ -156,13 +174,20 @@ def main() -> None:
     walls_ip = [_wall(inproc) for _ in range(args.repeat)]
     print(f"  the same with the plot drawn in-process (analyze(plot_process=False)): best {min(walls_ip):.3f} s "
           f"({args.duration / min(walls_ip):.0f}x), median {statistics.median(walls_ip):.3f} s")
-    cmd_s = [py, "-m", "wheelrail_monitor", "analyze", str(short), "--out", str(work / "short_out"), "--force"]
-    best_s = min(_wall(cmd_s) for _ in range(args.repeat))
-    slope = (best - best_s) / (args.duration - short_duration)
-    fixed = best - slope * args.duration
-    print(f"  same for {short_duration:g} s: best {best_s:.3f} s ({short_duration / best_s:.0f}x)")
-    print(f"  fit: wall = {fixed:.3f} s + {slope * 1e3:.3f} ms per simulated second -> "
-          + (f"1000x from bags of {fixed / (1e-3 - slope):.0f} s on" if slope < 1e-3 else
+    cpu = [_cpu(py, bag, out, plot_process=pp) for pp in (True, False) for _ in range(args.repeat)]
+    main_pp = min(c[0] for c in cpu[:args.repeat])
+    child_pp = min(c[1] for c in cpu[:args.repeat])
+    main_ip = min(c[0] for c in cpu[args.repeat:])
+    print(f"  CPU time (user+sys, best of {args.repeat}; robust against other load): CLI main process "
+          f"{main_pp:.3f} s + plot process {child_pp:.3f} s; plot in-process {main_ip:.3f} s")
+    print(f"  -> on an idle machine with a free second core, wall ~ main-process CPU: {main_pp:.3f} s = "
+          f"{args.duration / main_pp:.0f}x (CLI), {main_ip:.3f} s = {args.duration / main_ip:.0f}x (plot in-process)")
+    short_cpu = min(_cpu(py, short, work / "short_out", plot_process=True)[0] for _ in range(args.repeat))
+    slope = (main_pp - short_cpu) / (args.duration - short_duration)
+    fixed = main_pp - slope * args.duration
+    print(f"  main-process CPU for {short_duration:g} s of the same data: {short_cpu:.3f} s; fit: "
+          f"{fixed:.3f} s + {slope * 1e3:.3f} ms per simulated second -> "
+          + (f"1000x from bags of {fixed / (1e-3 - slope):.0f} s on (idle machine)" if slope < 1e-3 else
              "never 1000x (more than 1 ms per simulated second)"))
 
     # 2. where the time goes

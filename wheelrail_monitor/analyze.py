@@ -937,29 +937,46 @@ class _PlotWorker:
         except OSError:
             self.proc = None
 
-    def plot(self, **kwargs: Any) -> None:
-        """Plot (in the child if it runs); raises BagError with the child's one-line message."""
+    def send(self, **kwargs: Any) -> None:
+        """Hand the plot to the child (it is waiting on its stdin); in-process without a child."""
         import pickle
 
+        self._path = str(kwargs["path"])
         if self.proc is None:
             _plot(**kwargs)
             return
         try:
-            _, err = self.proc.communicate(pickle.dumps(kwargs, protocol=pickle.HIGHEST_PROTOCOL))
-        except BrokenPipeError:
-            _, err = b"", b""
-            self.proc.wait()
-        if self.proc.returncode != 0:
+            self.proc.stdin.write(pickle.dumps(kwargs, protocol=pickle.HIGHEST_PROTOCOL))
+            self.proc.stdin.close()
+        except BrokenPipeError:  # the child died: finish() reports it
+            try:
+                self.proc.stdin.close()
+            except OSError:
+                pass
+
+    def finish(self) -> None:
+        """Wait for the child; raises BagError with its one-line message if it failed."""
+        if self.proc is None:
+            return
+        err = self.proc.stderr.read()
+        self.proc.stderr.close()
+        rc = self.proc.wait()
+        if rc != 0:
             lines = err.decode(errors="replace").strip().splitlines()
-            line = lines[-1] if lines else f"plot process exited with status {self.proc.returncode}"
-            path = str(kwargs["path"])
-            raise BagError(line if line.startswith(path) else f"{path}: cannot plot ({line})")
+            line = lines[-1] if lines else f"plot process exited with status {rc}"
+            raise BagError(line if line.startswith(self._path) else f"{self._path}: cannot plot ({line})")
 
     def close(self) -> None:
         """End the child if it is still running (after an error)."""
         if self.proc is not None and self.proc.poll() is None:
             self.proc.kill()
-            self.proc.communicate()
+            self.proc.wait()
+        if self.proc is not None:
+            for f in (self.proc.stdin, self.proc.stderr):
+                try:
+                    f.close()
+                except OSError:  # a broken pipe to a dead child
+                    pass
 
 
 class _Progress:
@@ -1076,14 +1093,16 @@ def analyze(path: str | os.PathLike[str], out_dir: str | os.PathLike[str] | None
         cols["torque_ratio"] = res.torque_ratio
         for i in range(res.residuals.shape[1]):
             cols[f"r{i + 1}"] = res.residuals[:, i]
-        _write_csv(csv_path, cols, force=force)
-        c3 = time.perf_counter()
-        timings["csv"] = c3 - c2
         plot_args: dict[str, Any] = dict(
             path=plot_path, t=t, est=res.adhesion, valid=res.valid, truth=truth, live=live, segs=segs,
             title=f"{a.path.name}: adhesion estimate ({a.rate:g} Hz IMU, {len(t)} estimates)", force=force)
         if worker is not None:
-            worker.plot(**plot_args)
+            worker.send(**plot_args)  # the child draws while this process writes the CSV
+        _write_csv(csv_path, cols, force=force)
+        c3 = time.perf_counter()
+        timings["csv"] = c3 - c2
+        if worker is not None:
+            worker.finish()
         else:
             _plot(**plot_args)
         c4 = time.perf_counter()
