@@ -598,6 +598,16 @@ def _connection_checks(plan: RunPlan) -> dict[str, tuple[int, int]]:
     return checks
 
 
+def _wait_for_reader(node: Any, executor: Any, topic: str, reader: str, timeout: float) -> None:
+    """Wait until node ``reader`` has a subscription on ``topic`` (as seen from this process)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if any(i.node_name == reader for i in node.get_subscriptions_info_by_topic(topic)):
+            return
+        executor.spin_once(timeout_sec=0.05)
+    raise GraphError(f"{reader} did not subscribe to {topic} within {timeout:g} s")
+
+
 def _start_sim(node: Any, executor: Any, timeout: float = 10.0) -> None:
     """Call the simulator's ``~/start`` service (the scenario clock starts)."""
     from std_srvs.srv import Trigger
@@ -640,6 +650,10 @@ def run_graph(plan: RunPlan, out: TextIO = sys.stdout) -> int:
         try:
             graph.start()
             graph.wait_until_connected(_connection_checks(plan), timeout=60.0)
+            # Counts alone can be met by someone else's subscriber (an echo, a recorder): the
+            # scenario starts only once kalman_bank itself reads the IMU and the speed.
+            for topic in ("/wheelset/imu", "/vehicle/speed"):
+                _wait_for_reader(node, ex, topic, "kalman_bank_io", timeout=30.0)
             if player is not None:
                 player.start()
             else:

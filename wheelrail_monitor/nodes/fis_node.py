@@ -3,8 +3,9 @@
 Subscribes
 
 * ``/estimator/residual_rms`` (``std_msgs/Float64MultiArray`` ``[t, r_1..r_4, full]``, reliable);
-* ``/traction/torque`` (``geometry_msgs/WrenchStamped``, ``wrench.torque.y`` [N m], reliable):
-  the torque, stamped with the sample it answers; windowed by stamp;
+* ``/traction/torque`` (``geometry_msgs/WrenchStamped``, ``wrench.torque.y`` [N m], reliable,
+  keep last 500, drained when a residual message arrives and every 50 ms): the torque, stamped
+  with the sample it answers; windowed by stamp;
 * ``/traction/torque_cmd`` (``std_msgs/Float64``): used only if no stamped torque ever arrives
   (e.g. a bag from another controller); such values are stamped on receipt with the last
   residual time.
@@ -80,9 +81,14 @@ class FisEstimatorNode(GraphNode):
         self.pub_stamped = self.create_publisher(Vector3Stamped, "/adhesion/estimate_stamped", QOS["output"])
         self._stamped_msg = Vector3Stamped()
         self.create_subscription(Float64MultiArray, "/estimator/residual_rms", self._on_rms, QOS["internal"])
-        self._stamped_topic = self.create_subscription(WrenchStamped, "/traction/torque", self._on_torque,
-                                                       QOS["control_stream"]).topic_name
-        self.create_subscription(Float64, "/traction/torque_cmd", self._on_torque_cmd, QOS["control_stream"])
+        # The torques (control rate, 200 Hz) are drained, not woken up for: when a residual
+        # message arrives (it needs them) and every 50 ms; 20 wake-ups per second instead of 400.
+        self._sub_torque = self.draining(WrenchStamped, "/traction/torque", QOS["control_stream"],
+                                         self._on_torque, None)
+        self._stamped_topic = self._sub_torque.topic
+        self._sub_torque_cmd = self.draining(Float64, "/traction/torque_cmd", QOS["control_stream"],
+                                             self._on_torque_cmd, None)
+        self.create_timer(0.05, self._drain_torques, clock=steady_clock())
         self._torques: deque[tuple[float, float]] = deque()
         self._stamped_checked = -math.inf
         self._stamped_ever = False
@@ -102,6 +108,11 @@ class FisEstimatorNode(GraphNode):
         self.create_timer(0.1, self._watchdog, clock=steady_clock())
 
     # -- inputs ---------------------------------------------------------------------------
+    def _drain_torques(self) -> None:
+        n = self._sub_torque.drain() + self._sub_torque_cmd.drain()
+        if n:
+            self._process()
+
     def _on_torque(self, msg: WrenchStamped) -> None:
         x = msg.wrench.torque.y
         if not math.isfinite(x):
@@ -137,7 +148,6 @@ class FisEstimatorNode(GraphNode):
         self._t_torque = t
         if len(self._torques) > _MAX_TORQUES:  # no residual input for a long time: bound the memory
             self._torques.popleft()
-        self._process()
 
     def _on_rms(self, msg: Float64MultiArray) -> None:
         d = list(msg.data)
@@ -147,6 +157,8 @@ class FisEstimatorNode(GraphNode):
         self._last_input_wall = time.monotonic()
         self._t_rms = d[0]
         self._pending.append((d[0], d[1:5], d[5] > 0.5, time.monotonic()))
+        self._sub_torque.drain()
+        self._sub_torque_cmd.drain()
         self._process()
 
     # -- estimate -------------------------------------------------------------------------

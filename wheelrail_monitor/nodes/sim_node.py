@@ -109,7 +109,9 @@ class WheelsetSimNode(GraphNode):
         self.pub_speed = self.create_publisher(TwistStamped, "/vehicle/speed", QOS["control"])
         self.pub_truth = self.create_publisher(Float64, "/wheelset/true_adhesion", QOS["output"])
         self.pub_clock = self.create_publisher(Clock, "/clock", 10)
-        self.sub_torque = self.create_subscription(Float64, "/traction/torque_cmd", self._on_torque, QOS["control"])
+        # The unstamped command is only read while no stamped controller is connected: drained in
+        # the tick, not woken up for (traction_pi answers on the stamped topic).
+        self.sub_torque = self.draining(Float64, "/traction/torque_cmd", QOS["control"], self._on_torque, None)
         self.sub_torque_stamped = self.create_subscription(WrenchStamped, "/traction/torque", self._on_torque_stamped,
                                                            QOS["control"])
         self.srv_start = self.create_service(Trigger, "~/start", self._on_start)
@@ -134,6 +136,8 @@ class WheelsetSimNode(GraphNode):
         self._timeouts = 0
         self.controller_lost = False
         self._sent_at = 0.0
+        self._stamped_checked = -1e9
+        self._stamped_present = False
         self._request_ns = -1
         self.resends = 0
         self._started = False
@@ -142,7 +146,10 @@ class WheelsetSimNode(GraphNode):
         self._k = 0
         self.last_sample: Sample | None = None
         self._graph_since = time.monotonic()
-        self.timer = self.create_timer(0.001, self._tick, clock=steady_clock())
+        # Tick at the sample period of simulated time (1 to 5 ms of wall time): no more wake-ups
+        # than samples at real time, fine-grained pacing at a speedup.
+        tick = 1.0 / (cfg.rate * cfg.speedup) if cfg.speedup > 0 else 0.001
+        self.timer = self.create_timer(min(max(tick, 0.001), 0.005), self._tick, clock=steady_clock())
         self.get_logger().info(
             f"scenario {cfg.scenario.duration:g} s at {cfg.scenario.speed:g} m/s, IMU {cfg.rate:g} Hz, "
             f"control {cfg.control_rate:g} Hz, speedup {cfg.speedup:g}")
@@ -197,7 +204,12 @@ class WheelsetSimNode(GraphNode):
         self._apply_torque(msg.wrench.torque.y, msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
 
     def _stamped_controller(self) -> bool:
-        return self.count_publishers(self.sub_torque_stamped.topic_name) > 0
+        """Whether a stamped torque publisher exists (graph looked up at most every 0.2 s)."""
+        now = time.monotonic()
+        if now - self._stamped_checked > 0.2:
+            self._stamped_checked = now
+            self._stamped_present = self.count_publishers(self.sub_torque_stamped.topic_name) > 0
+        return self._stamped_present
 
     def _apply_torque(self, x: float, stamp_ns: int | None) -> None:
         if self.controller_lost:
@@ -226,7 +238,7 @@ class WheelsetSimNode(GraphNode):
         cfg = self.cfg
         ok = self._start_requested and self.pub_imu.get_subscription_count() >= cfg.wait_for_subscribers
         if cfg.wait_for_controller:
-            ok = ok and self.count_publishers(self.sub_torque.topic_name) > 0
+            ok = ok and self.count_publishers(self.sub_torque.topic) > 0
         if ok:
             return True
         if time.monotonic() - self._graph_since > cfg.graph_timeout:
@@ -237,6 +249,8 @@ class WheelsetSimNode(GraphNode):
     def _tick(self) -> None:
         if self.finished:
             return
+        if not self._stamped_controller():
+            self.sub_torque.drain()
         cfg = self.cfg
         now = time.monotonic()
         if not self._started:
@@ -311,7 +325,7 @@ class WheelsetSimNode(GraphNode):
         self.pub_speed.publish(self._speed)
         self._sent_at = time.monotonic()
         if await_reply and not self.controller_lost and (
-                self.count_publishers(self.sub_torque.topic_name) > 0 or self._stamped_controller()):
+                self.count_publishers(self.sub_torque.topic) > 0 or self._stamped_controller()):
             self._awaiting = True
             self._await_since = self._sent_at
 
