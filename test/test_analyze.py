@@ -133,6 +133,22 @@ def test_outputs_exist_and_parse(bag: Path, lockstep: tuple[LockstepResult, list
     assert (out / "summary.txt").read_text().strip() == r.summary
 
 
+def test_plot_envelope_keeps_every_extreme() -> None:
+    from wheelrail_monitor.analyze import _envelope
+
+    rng = np.random.default_rng(12)
+    t = np.arange(10_000) / 20.0
+    y = rng.random(10_000)
+    y[:700] = np.nan  # not valid yet
+    y[5_000] = 5.0    # a spike must survive
+    tt, yy = _envelope(t, y, 1000)
+    assert len(tt) == len(yy) == 2000
+    assert np.nanmax(yy) == 5.0 and np.nanmin(yy) == np.nanmin(y)
+    b = y[1000:1010]  # bucket 100
+    assert_array_equal(yy[200:202], [b.min(), b.max()])
+    assert np.all(np.isnan(yy[:140]))  # the all-NaN buckets stay NaN
+
+
 def test_summary_names_segments(bag: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     r = analyze(bag, tmp_path / "o", plot_process=False)
     printed = capsys.readouterr().out

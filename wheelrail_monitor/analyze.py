@@ -860,6 +860,20 @@ def _write_csv(path: Path, cols: dict[str, NDArray[Any]], *, force: bool) -> Non
         raise BagError(f"{path}: cannot write ({exc.strerror})") from None
 
 
+#: Above this many estimates the plotted lines are reduced to a min/max envelope per bucket.
+PLOT_POINTS = 4000
+
+
+def _envelope(t: F64, y: F64, buckets: int) -> tuple[F64, F64]:
+    """Min and max of ``y`` per bucket of consecutive samples (NaNs ignored; an all-NaN bucket
+    gives NaN), as a line through (start, min), (start, max) of every bucket."""
+    starts = np.linspace(0, len(t), buckets, endpoint=False).astype(np.int64)
+    starts = np.unique(starts)
+    lo = np.fmin.reduceat(y, starts)
+    hi = np.fmax.reduceat(y, starts)
+    return np.repeat(t[starts], 2), np.column_stack([lo, hi]).reshape(-1)
+
+
 def _plot(path: Path, *, t: F64, est: F64, valid: NDArray[np.bool_], truth: F64 | None, live: F64 | None,
           segs: Sequence[SegmentStats], title: str, force: bool) -> None:
     """PNG of estimate, live estimate and truth over time, segments shaded (Agg, no pyplot)."""
@@ -870,15 +884,26 @@ def _plot(path: Path, *, t: F64, est: F64, valid: NDArray[np.bool_], truth: F64 
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
     fig.subplots_adjust(left=0.07, right=0.98, bottom=0.12, top=0.92)
-    for i, s in enumerate(segs):
-        ax.axvspan(s.start, s.end, color=("#dde8f5" if i % 2 == 0 else "#f5e8d5"), lw=0, zorder=0)
-        ax.text(s.start, 0.99, f" {s.truth:.2f} {s.curve}".rstrip(), transform=ax.get_xaxis_transform(),
-                va="top", ha="left", fontsize=8)
+    if segs:  # one collection of shaded bands (x in data, y over the whole axes)
+        from matplotlib.collections import PolyCollection
+
+        bands = [[(s.start, 0.0), (s.end, 0.0), (s.end, 1.0), (s.start, 1.0)] for s in segs]
+        ax.add_collection(PolyCollection(bands, facecolors=["#dde8f5", "#f5e8d5"] * (len(bands) // 2 + 1),
+                                         linewidths=0, zorder=0, transform=ax.get_xaxis_transform()))
+        if len(segs) <= 30:
+            for s in segs:
+                ax.text(s.start, 0.99, f" {s.truth:.2f} {s.curve}".rstrip(), transform=ax.get_xaxis_transform(),
+                        va="top", ha="left", fontsize=8)
+    shown = np.where(valid, est, np.nan)
+    def line(y: F64) -> tuple[F64, F64]:
+        # A long bag: nothing finer than a pixel column is visible anyway.
+        return _envelope(t, y, PLOT_POINTS // 2) if len(t) > PLOT_POINTS else (t, y)
+
     if truth is not None:
-        ax.step(t, truth, where="post", color="k", lw=1.2, label="truth", zorder=2)
+        ax.step(*line(truth), where="post", color="k", lw=1.2, label="truth", zorder=2)
     if live is not None:
-        ax.plot(t, live, color="C1", lw=2.5, alpha=0.5, label="live /adhesion/estimate", zorder=3)
-    ax.plot(t, np.where(valid, est, np.nan), color="C0", lw=1.0, label="estimate (offline, valid)", zorder=4)
+        ax.plot(*line(live), color="C1", lw=2.5, alpha=0.5, label="live /adhesion/estimate", zorder=3)
+    ax.plot(*line(shown), color="C0", lw=1.0, label="estimate (offline, valid)", zorder=4)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("adhesion [-]")
     ax.set_title(title, fontsize=9)
