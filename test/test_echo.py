@@ -259,7 +259,7 @@ def test_qos_table() -> None:
     from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
     best, rel = ReliabilityPolicy.BEST_EFFORT, ReliabilityPolicy.RELIABLE
-    expected = {"/wheelset/imu": (best, 500), "/clock": (best, 1),
+    expected = {"/wheelset/imu": (best, 2000), "/clock": (best, 1),
                 "/traction/torque_cmd": (rel, 50), "/estimator/residuals": (rel, 50),
                 "/adhesion/estimate": (rel, 10), "/wheelset/true_adhesion": (rel, 10),
                 "/diagnostics": (rel, 10), "internal": (rel, 50)}

@@ -117,7 +117,7 @@ def type_name_of(msg_or_cls: Any) -> str:
 
 #: Queue depth of the IMU stream: a draining subscriber (nodes/common.py) loses nothing through
 #: a scheduling stall of up to 0.5 s at 1 kHz.
-IMU_DEPTH = 500
+IMU_DEPTH = 2000
 #: Queue depth of the control loop and the internal estimator topics.
 CONTROL_DEPTH = 50
 #: Queue depth of the outputs for people and tools (the rclcpp/rclpy default).

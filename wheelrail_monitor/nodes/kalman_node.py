@@ -1,7 +1,7 @@
 """``kalman_bank``: IMU samples to filter residuals (eq. 2-3), a thin node over ``kalman.KalmanBank``.
 
 Subscribes ``/wheelset/imu`` (``sensor_msgs/Imu``, drained every ``poll_period``; QoS best
-effort, keep last 500) and ``/vehicle/speed`` (``geometry_msgs/TwistStamped``, drained; the
+effort, keep last 2000) and ``/vehicle/speed`` (``geometry_msgs/TwistStamped``, drained; the
 speed schedules the gains). Each IMU sample is filtered with the last speed whose stamp is not
 after its own (it waits up to ``speed_wait`` s of wall time for it), so the result does not
 depend on message timing. Publishes ``/estimator/residuals``

@@ -137,6 +137,9 @@ class WheelsetSimNode(GraphNode):
         self.controller_lost = False
         self._sent_at = 0.0
         self._stamped_checked = -1e9
+        self.pace_resets = 0
+        # At most 50 ms of simulated time (at least 2 samples) may be owed to the wall clock.
+        self._max_behind = max(2, int(0.05 * cfg.rate))
         self._stamped_present = False
         self._request_ns = -1
         self.resends = 0
@@ -263,7 +266,17 @@ class WheelsetSimNode(GraphNode):
             self._start_wall = now
             self._publish_speeds(None)  # first control request at t = 0
         if cfg.speedup > 0:
-            target = min(self._n_total, int((now - self._start_wall) * cfg.speedup * cfg.rate) + 1)
+            target = int((now - self._start_wall) * cfg.speedup * cfg.rate) + 1
+            behind = target - self._k
+            if behind > self._max_behind:
+                # Fallen behind (the machine was busy): drop the debt instead of bursting it out,
+                # a burst would overflow the queues of the nodes that were starved too. The
+                # simulation then runs slower than `speedup` for a moment; the numbers do not
+                # change (the nodes work from stamps).
+                self._start_wall += (behind - self._max_behind) / (cfg.speedup * cfg.rate)
+                self.pace_resets += 1
+                target = self._k + self._max_behind
+            target = min(self._n_total, target)
         else:
             target = self._n_total
         steps = 0
