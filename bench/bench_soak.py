@@ -34,13 +34,12 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_graph import ROOT, BenchNode, _role, _start, _stop, bench_params, children, pick_domain  # noqa: E402
+from bench_graph import BenchNode, _role, _start, _stop, bench_params, children, pick_domain  # noqa: E402
 
 RSS_LIMIT_MB = 10.0
 
@@ -174,7 +173,6 @@ def main() -> int:
     if lat.get("first") and lat.get("last"):
         verdict.append(f"p99 latency first {lat['first']['p99']:.1f} ms, last {lat['last']['p99']:.1f} ms")
     print("\nsummary: " + "; ".join(verdict))
-    _ = ROOT  # the run is started in the repository root (bench_graph._start)
     return 0 if rc == 0 else 1
 
 

@@ -30,7 +30,7 @@ from pathlib import Path
 import pytest
 
 from conftest import next_domain_id
-from test_faults import marked_processes
+from test_faults import child_pids, marked_processes
 
 pytestmark = pytest.mark.graph
 
@@ -149,23 +149,6 @@ class Outcome:
     bag: Path | None
 
 
-def _children(pid: int) -> set[int]:
-    out: set[int] = set()
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            status = (d / "status").read_text()
-        except OSError:
-            continue
-        for line in status.splitlines():
-            if line.startswith("PPid:"):
-                if int(line.split()[1]) == pid:
-                    out.add(int(d.name))
-                break
-    return out
-
-
 def run_case(case: Case, base: Path) -> Outcome:
     d = base / case.id
     d.mkdir(parents=True)
@@ -187,7 +170,7 @@ def run_case(case: Case, base: Path) -> Outcome:
     seen: set[int] = set()
     deadline = time.monotonic() + 20.0  # a bad case that starts the graph
     while proc.poll() is None and time.monotonic() < deadline:
-        seen |= _children(proc.pid)
+        seen |= set(child_pids(proc.pid))
         time.sleep(0.01)
     if proc.poll() is None:
         proc.kill()

@@ -48,19 +48,31 @@ def marked_processes(var: str, value: str) -> list[int]:
     return out
 
 
-def node_pid(parent: int, module: str) -> int:
-    """PID of the child of ``parent`` running ``python -m <module>``."""
+def child_pids(parent: int) -> list[int]:
+    """PIDs of the live processes whose parent is ``parent``."""
+    out = []
     for d in Path("/proc").iterdir():
         if not d.name.isdigit():
             continue
         try:
             status = (d / "status").read_text()
-            cmd = (d / "cmdline").read_bytes().split(b"\0")
         except OSError:
             continue
-        ppid = int(re.search(r"^PPid:\s+(\d+)", status, re.M).group(1))  # type: ignore[union-attr]
-        if ppid == parent and module.encode() in cmd:
-            return int(d.name)
+        m = re.search(r"^PPid:\s+(\d+)", status, re.M)
+        if m is not None and int(m.group(1)) == parent and "\nState:\tZ" not in status:
+            out.append(int(d.name))
+    return out
+
+
+def node_pid(parent: int, module: str) -> int:
+    """PID of the child of ``parent`` running ``python -m <module>``."""
+    for pid in child_pids(parent):
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if module.encode() in cmd:
+            return pid
     raise AssertionError(f"no process of {module} under {parent}")
 
 

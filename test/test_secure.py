@@ -26,7 +26,7 @@ from pathlib import Path
 import pytest
 
 import wheelrail_monitor
-from test_faults import marked_processes
+from test_faults import child_pids, marked_processes
 from wheelrail_monitor.launch import Graph, NodeSpec
 from wheelrail_monitor.rosutil import DISCOVERY_RANGE_VAR
 
@@ -38,19 +38,6 @@ PKG = Path(wheelrail_monitor.__file__).parent
 def environ_of(pid: int) -> dict[str, str]:
     raw = Path(f"/proc/{pid}/environ").read_bytes()
     return dict(x.split("=", 1) for x in raw.decode("utf-8", "replace").split("\0") if "=" in x)
-
-
-def children(pid: int) -> list[int]:
-    out = []
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                status = (d / "status").read_text()
-            except OSError:
-                continue
-            if f"\nPPid:\t{pid}\n" in status:
-                out.append(int(d.name))
-    return out
 
 
 def test_every_process_of_run_is_confined_to_this_host_and_the_bag_stays_in_its_directory(
@@ -68,7 +55,7 @@ def test_every_process_of_run_is_confined_to_this_host_and_the_bag_stays_in_its_
         deadline = time.monotonic() + 60.0
         kids: list[int] = []
         while len(kids) < 6 and time.monotonic() < deadline:  # five nodes and the recorder
-            kids = children(proc.pid)
+            kids = child_pids(proc.pid)
             time.sleep(0.05)
         assert len(kids) >= 6
         envs = {pid: environ_of(pid) for pid in kids}
