@@ -127,3 +127,13 @@ def test_normalise_gives_unit_vectors() -> None:
     assert_allclose(normalise(np.zeros(4)), np.zeros(4))
     # Table 1's C_A row is already (almost) a unit vector
     assert np.linalg.norm([0.08, 0.2, 0.95, 0.25]) == pytest.approx(1.0, abs=0.03)
+
+
+def test_modal_batch_equals_the_plain_loop(monkeypatch: pytest.MonkeyPatch) -> None:
+    rng = np.random.default_rng(9)
+    yaw, lat = rng.normal(0, 3e-3, 3000), rng.normal(0, 2e-2, 3000)
+    speed = np.linspace(20.0, 24.0, 3000)  # crosses many gain-schedule cells
+    modal = KalmanBank(load_params(), ImuModel()).run_batch(yaw, lat, speed)
+    loop_bank = KalmanBank(load_params(), ImuModel())
+    monkeypatch.setattr(loop_bank, "_modes", lambda g: None)
+    assert_allclose(modal, loop_bank.run_batch(yaw, lat, speed), rtol=1e-10, atol=1e-13)

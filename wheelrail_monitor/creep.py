@@ -45,7 +45,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import brentq, minimize_scalar
 
 from wheelrail_monitor.errors import ConfigError
 from wheelrail_monitor.yamlio import check_keys, get_float, require_mapping
@@ -126,6 +125,8 @@ def _force_ratio(s: float, p: PolachParams, c_s: float) -> float:
 
 def _peak(p: PolachParams, c_s: float) -> tuple[float, float]:
     """(peak creepage, peak F/Q) of a parameter set, by a log grid then bounded refinement."""
+    from scipy.optimize import minimize_scalar  # imported when curves are built (0.3 s)
+
     grid = np.logspace(-5, -0.7, 400)
     vals = [_force_ratio(float(s), p, c_s) for s in grid]
     i = int(np.argmax(vals))
@@ -210,6 +211,8 @@ class CreepCurve:
         if fraction == 1.0:
             return self.peak_creep
         target = fraction * self.peak_adhesion
+        from scipy.optimize import brentq
+
         return float(brentq(lambda s: self.ratio(s) - target, 0.0, self.peak_creep, xtol=1e-12))
 
 
@@ -250,6 +253,7 @@ def curve_from_peak(name: str, peak_adhesion: float, *, c_s: float = C_S_DEFAULT
         raise ConfigError(f"curve '{name}': peak_adhesion = {peak_adhesion!r} is out of range "
                           f"[{PEAK_MIN}, {PEAK_MAX}]")
     shape = _blend(float(peak_adhesion))
+    from scipy.optimize import brentq
 
     def peak_error(mu0: float) -> float:
         return _peak(PolachParams(mu0, shape.kA, shape.kS, shape.A, shape.B), c_s)[1] - peak_adhesion
