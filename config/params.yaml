@@ -31,7 +31,7 @@ wheelset_sim:
 kalman_bank:
   ros__parameters:
     decimation: 10              # IMU samples per /estimator/residuals message
-    poll_period: 0.002          # seconds between two drains of the input queues
+    poll_period: 0.005          # seconds between two drains of the input queues
     design_curves: [C_A, C_C, C_H, C_F]  # design curves of filters 1..4 (docs/estimator.md)
     operating_fraction: 0.99    # operating point on each design curve, fraction of its peak
     model_noise: 1.0e-6         # model-error intensity [(m/s^2)^2 s]

@@ -9,7 +9,7 @@ An rclpy executor wakes up once per arriving message; at 1 kHz that alone costs 
 third of a core per subscription. High-rate inputs therefore use
 :class:`DrainingSubscription`: the subscription lives on a companion node that no executor
 waits on (DDS still receives into its queue), and a timer of the owning node takes every
-queued message at once every ``poll_period`` (default 2 ms). Messages are handled in order and
+queued message at once every ``poll_period`` (kalman_bank: 5 ms). Messages are handled in order and
 none is lost as long as the queue depth covers a poll period plus any scheduling stall.
 """
 

@@ -48,7 +48,7 @@ class KalmanBankNode(GraphNode):
         P = self.params
         rate = P.float_("rate", 200.0, "IMU sampling rate the filters are discretised for [Hz]", 10.0, 2000.0)
         self.decimation = P.int_("decimation", 10, "IMU samples per residual message", 1, 10000)
-        poll = P.float_("poll_period", 0.002, "seconds between two drains of the input queues", 0.0005, 0.1)
+        poll = P.float_("poll_period", 0.005, "seconds between two drains of the input queues", 0.0005, 0.1)
         self.default_speed = P.float_("initial_speed", 30.0, "speed until the first speed message [m/s]", 0.0, 120.0)
         self.max_yaw = P.float_("max_yaw_rate", 2.0, "yaw rates beyond this are rejected [rad/s]", 0.01, 100.0)
         self.max_acc = P.float_("max_lat_acc", 50.0, "lateral accelerations beyond this are rejected [m/s^2]",

@@ -149,9 +149,10 @@ class WheelsetSimNode(GraphNode):
         self._k = 0
         self.last_sample: Sample | None = None
         self._graph_since = time.monotonic()
-        # Tick at the sample period of simulated time (1 to 5 ms of wall time): no more wake-ups
-        # than samples at real time, fine-grained pacing at a speedup.
-        tick = 1.0 / (cfg.rate * cfg.speedup) if cfg.speedup > 0 else 0.001
+        # Tick every 5 ms of simulated time (1 to 5 ms of wall time) and simulate the samples due:
+        # one wake-up per sample at 200 Hz, one per 5 samples at 1 kHz (a wake-up costs about
+        # 0.25 ms of CPU in rclpy; the IMU then leaves in bursts of up to 5 ms).
+        tick = 0.005 / cfg.speedup if cfg.speedup > 0 else 0.001
         self.timer = self.create_timer(min(max(tick, 0.001), 0.005), self._tick, clock=steady_clock())
         self.get_logger().info(
             f"scenario {cfg.scenario.duration:g} s at {cfg.scenario.speed:g} m/s, IMU {cfg.rate:g} Hz, "
@@ -225,7 +226,10 @@ class WheelsetSimNode(GraphNode):
             return  # a late or repeated answer to an earlier request
         self.torque = min(max(x, -self.cfg.params.max_torque), self.cfg.params.max_torque)
         self.torques_received += 1
+        was_waiting = self._awaiting
         self._awaiting = False
+        if was_waiting and self._started:
+            self._tick()  # go on at once with the samples that are due, not at the next tick
 
     def _on_start(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self._start_requested = True
