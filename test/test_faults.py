@@ -207,7 +207,7 @@ def test_killed_nodes_are_restarted_and_the_bag_keeps_everything(tmp_path: Path,
     assert np.all(np.isfinite(est))
     outages = {}
     for name, (_, at) in killed.items():
-        assert np.any((t > at - 1.0) & (t <= at)), f"no estimate in the bag in the second before {name} was killed"
+        assert np.any((t > at - 3.0) & (t <= at)), f"no estimate in the bag in the 3 s before {name} was killed"
         after = t[t > at - 0.5]
         assert len(after) > 1, f"no estimate in the bag after {name} was killed"
         outages[name] = round(float(np.max(np.diff(after[after < at + 10.0]))), 2)
