@@ -76,7 +76,7 @@ def test_matched_filter_residual_is_chi_like_on_its_own_model() -> None:
     bank = KalmanBank(p, imu)
     g = bank.gains(30.0)
     i = 0
-    from wheelrail_monitor.kalman import _discretise
+    from wheelrail_monitor.track import discretise
     from wheelrail_monitor.wheelset import linearised
 
     d = bank.designs[i]
@@ -84,7 +84,7 @@ def test_matched_filter_residual_is_chi_like_on_its_own_model() -> None:
     Qc = bank.config.track_noise_scale * np.pi * bank.track.A_a * 30.0 * (lin.G @ lin.G.T)
     Qc[1, 1] += bank.config.model_noise
     Qc[2, 2] += bank.config.model_noise / p.L_g ** 2
-    Phi, Qd = _discretise(lin.A, Qc, bank.dt)
+    Phi, Qd = discretise(lin.A, Qc, bank.dt)
     assert_allclose(Phi, g.Phi[i])
     rng = np.random.default_rng(8)
     Lq = np.linalg.cholesky(Qd + 1e-20 * np.eye(5))

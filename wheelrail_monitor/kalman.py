@@ -47,12 +47,12 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import expm, solve_discrete_are
+from scipy.linalg import solve_discrete_are
 
 from wheelrail_monitor.creep import CreepCurve, builtin_curves
 from wheelrail_monitor.imu import ImuModel
 from wheelrail_monitor.params import WheelsetParams
-from wheelrail_monitor.track import LOW_INTERFERENCE, TrackSpectrum
+from wheelrail_monitor.track import LOW_INTERFERENCE, TrackSpectrum, discretise
 from wheelrail_monitor.wheelset import creep_coefficients, linearised
 
 __all__ = ["DESIGN_CURVES", "BankConfig", "FilterDesign", "Gains", "KalmanBank", "design_filters"]
@@ -163,19 +163,6 @@ def design_filters(params: WheelsetParams, config: BankConfig,
     return tuple(out)
 
 
-def _discretise(A: NDArray[np.float64], Qc: NDArray[np.float64], dt: float
-                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    n = A.shape[0]
-    Mv = np.zeros((2 * n, 2 * n))
-    Mv[:n, :n] = -A
-    Mv[:n, n:] = Qc
-    Mv[n:, n:] = A.T
-    E = expm(Mv * dt)
-    Phi = E[n:, n:].T
-    Qd = Phi @ E[:n, n:]
-    return Phi, 0.5 * (Qd + Qd.T)
-
-
 class KalmanBank:
     """The filter bank: measurements in, normalised residuals out.
 
@@ -238,7 +225,7 @@ class KalmanBank:
             Qc = q_track * (lin.G @ lin.G.T)
             Qc[1, 1] += self.config.model_noise
             Qc[2, 2] += self.config.model_noise / (p.L_g ** 2)
-            Phi, Qd = _discretise(lin.A, Qc, self.dt)
+            Phi, Qd = discretise(lin.A, Qc, self.dt)
             C = lin.C
             P = solve_discrete_are(Phi.T, C.T, Qd + 1e-18 * np.eye(N_X), self.R)
             S = C @ P @ C.T + self.R
