@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
@@ -12,6 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+
+from test_faults import marked_processes
 
 from wheelrail_monitor.bag import BagReader
 from wheelrail_monitor.params import load_params
@@ -26,19 +27,7 @@ SCENARIO = {"duration": 8.0, "speed": 30.0, "seed": 11,
 
 def domain_processes(domain: int) -> list[int]:
     """PIDs of live processes whose environment has this ROS_DOMAIN_ID (our graph's children)."""
-    needle = f"ROS_DOMAIN_ID={domain}".encode() + b"\0"
-    out = []
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit() or int(d.name) == os.getpid():
-            continue
-        try:
-            env = (d / "environ").read_bytes()
-            state = (d / "stat").read_text().split(")")[-1].split()[0]
-        except OSError:
-            continue
-        if needle in env and state != "Z":
-            out.append(int(d.name))
-    return out
+    return marked_processes("ROS_DOMAIN_ID", str(domain))
 
 
 def files(tmp_path: Path) -> tuple[Path, Path]:
