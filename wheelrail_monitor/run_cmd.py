@@ -389,7 +389,6 @@ class LiveView:
     def _on_estimate(self, msg: Any) -> None:
         self.estimate = msg.data
         self.messages += 1
-        self.series.append((self.t, msg.data))
 
     def _on_valid(self, msg: Any) -> None:
         self.valid = bool(msg.data)
@@ -399,7 +398,10 @@ class LiveView:
         self.truth_series.append((self.t, msg.data))
 
     def _on_stamped(self, msg: Any) -> None:
+        # The summary and the plot use the IMU stamp of each estimate, not the time it arrived
+        # here: on a loaded machine an estimate can arrive after the next segment has begun.
         self.torque = msg.vector.z * self._torque_scale
+        self.series.append((msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec, msg.vector.x))
 
     def _on_diag(self, msg: Any) -> None:
         for st in msg.status:
