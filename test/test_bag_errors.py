@@ -166,3 +166,20 @@ def test_recover_errors(tmp_path: Path) -> None:
     res = run_cli("recover", str(tmp_path / "r.mcap"))
     assert res.returncode == 2 and str(tmp_path / "r.mcap") in res.stderr
     assert len(res.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("value, words", [
+    ("x=1", "absolute topic name"), ("/x=a", "not a whole number"), ("/x=-1", "must be >= 0"),
+    ("/x", "want TOPIC=N")])
+def test_play_expect_subscribers_bad_value(good: tuple[Path, list[float]], value: str, words: str) -> None:
+    res = run_cli("play", str(good[0]), "--expect-subscribers", value)
+    assert res.returncode == 2 and words in res.stderr and "Traceback" not in res.stderr
+
+
+@pytest.mark.ros
+def test_play_expect_subscribers_unmet_or_unplayed(good: tuple[Path, list[float]], ros_domain: int) -> None:
+    res = run_cli("play", str(good[0]), "--expect-subscribers", "/y=1")
+    assert res.returncode == 2 and res.stderr.count("\n") == 1 and "/y, which is not played" in res.stderr
+    res = run_cli("play", str(good[0]), "--expect-subscribers", "/x=1", "--wait-for-subscribers", "0.5")
+    assert res.returncode == 2 and res.stderr.count("\n") == 1, res.stderr
+    assert "subscribers not matched after 0.5 s: /x has 0 of 1" in res.stderr

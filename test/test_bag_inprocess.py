@@ -18,7 +18,7 @@ from std_msgs.msg import Float64
 
 from wheelrail_monitor.bag import BagReader, BagWriter, Player, Recorder
 from wheelrail_monitor.bag.schema import type_hash
-from wheelrail_monitor.errors import ConfigError
+from wheelrail_monitor.errors import ConfigError, GraphError
 
 T0 = 1_700_000_000_000_000_000  # 2023-11-14 22:13:20 UTC
 
@@ -89,6 +89,56 @@ def test_player_offers_recorded_qos(tmp_path: Path, ros_domain: int) -> None:
             assert player.run() == 2
             with pytest.raises(ConfigError):
                 Player(node, reader, rate=0)
+    finally:
+        ctx.try_shutdown()
+
+
+@pytest.mark.ros
+def test_player_waits_for_the_expected_subscribers(tmp_path: Path, ros_domain: int) -> None:
+    """``expect_subscribers``: no message before the publisher has matched them all (so none is
+    lost, even with no start-up delay), and a one-line GraphError if they never come."""
+    import threading
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    with BagWriter(tmp_path / "e") as w:
+        w.add_topic("/adhesion/estimate", "std_msgs/msg/Float64", offered_qos_profiles=[QoSProfile(depth=100)])
+        for i in range(20):
+            w.write("/adhesion/estimate", serialize_message(Float64(data=float(i))), T0 + i * 1_000_000)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=ros_domain)
+    try:
+        node = rclpy.create_node("player_expect", context=ctx)
+        with BagReader(tmp_path / "e") as reader:
+            with pytest.raises(ConfigError, match="not played"):
+                Player(node, reader, expect_subscribers={"/elsewhere": 1})
+            lonely = Player(node, reader, startup_delay=0, wait_for_subscribers=0.3,
+                            expect_subscribers={"/adhesion/estimate": 1})
+            with pytest.raises(GraphError, match="/adhesion/estimate has 0 of 1"):
+                lonely.run()
+            assert lonely.published == {"/adhesion/estimate": 0}
+            player = Player(node, reader, startup_delay=0, wait_for_subscribers=20,
+                            expect_subscribers={"/adhesion/estimate": 2})
+            got: list[list[float]] = [[], []]
+            listener = rclpy.create_node("late_listener", context=ctx)
+            ex = SingleThreadedExecutor(context=ctx)
+            ex.add_node(listener)
+            result: list[int] = []
+            th = threading.Thread(target=lambda: result.append(player.run()))
+            th.start()
+            time.sleep(0.5)  # the player waits: nobody listens yet
+            assert th.is_alive() and player.published["/adhesion/estimate"] == 0
+            for k in range(2):  # subscribers that come late, one after the other
+                listener.create_subscription(Float64, "/adhesion/estimate",
+                                             lambda m, k=k: got[k].append(m.data), QoSProfile(depth=100))
+                time.sleep(0.3)
+            end = time.monotonic() + 20
+            while (th.is_alive() or min(map(len, got)) < 20) and time.monotonic() < end:
+                ex.spin_once(timeout_sec=0.05)
+            th.join(timeout=1)
+            assert result == [20]
+            assert got == [[float(i) for i in range(20)]] * 2  # none lost to either
     finally:
         ctx.try_shutdown()
 

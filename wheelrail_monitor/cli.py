@@ -48,6 +48,19 @@ def _positive(text: str) -> float:
     return x
 
 
+def _topic_count(text: str) -> tuple[str, int]:
+    topic, sep, count = text.rpartition("=")
+    if not sep or not topic.startswith("/"):
+        raise argparse.ArgumentTypeError(f"want TOPIC=N with an absolute topic name, got {text!r}")
+    try:
+        n = int(count)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number of subscribers: {text!r}") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"a subscriber count must be >= 0: {text!r}")
+    return topic, n
+
+
 def _non_negative(text: str) -> float:
     try:
         x = float(text)
@@ -125,6 +138,9 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--clock", action="store_true", help="publish /clock from bag time")
     pl.add_argument("--wait-for-subscribers", type=_non_negative, default=0.0, metavar="S",
                     help="wait up to S seconds until every played topic has a subscriber")
+    pl.add_argument("--expect-subscribers", nargs="+", default=[], metavar="TOPIC=N", type=_topic_count,
+                    help="before playing, wait until TOPIC's publisher has N matched subscriptions "
+                         "(at most --wait-for-subscribers S, 30 s if unset; then an error)")
     pl.add_argument("-d", "--delay", type=_non_negative, default=0.5, metavar="S",
                     help="sleep S seconds before playing (discovery; as ros2 bag play --delay)")
 

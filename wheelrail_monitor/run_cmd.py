@@ -64,6 +64,15 @@ NODE_MODULES: dict[str, str] = {
 ESTIMATION_NODES = ("kalman_bank", "residual_rms", "fis_estimator")
 REPLAY_TOPICS = ("/wheelset/imu", "/vehicle/speed", "/traction/torque", "/traction/torque_cmd",
                  "/wheelset/true_adhesion")
+#: The nodes (as the graph names them) that read each played topic in ``--replay``: the
+#: estimation nodes read through their hidden ``<node>_io`` nodes, the live view is ``run`` itself.
+REPLAY_READERS: dict[str, tuple[str, ...]] = {
+    "/wheelset/imu": ("kalman_bank_io",),
+    "/vehicle/speed": ("kalman_bank_io",),
+    "/traction/torque": ("fis_estimator_io",),
+    "/traction/torque_cmd": ("fis_estimator_io",),
+    "/wheelset/true_adhesion": ("wheelrail_monitor_view",),
+}
 WILDCARD = "/**"
 
 
@@ -572,12 +581,30 @@ def _specs(plan: RunPlan) -> list[Any]:
     return specs
 
 
+def replay_subscribers(plan: RunPlan) -> dict[str, int]:
+    """Subscriptions each played topic's publisher must have matched before ``--replay`` plays.
+
+    The readers of :data:`REPLAY_READERS`, plus the recorder of ``--record`` on every topic
+    (it subscribes once the player's publishers appear). Someone else's subscriber (an echo)
+    is welcome but not waited for.
+    """
+    rec = 1 if plan.record_dir is not None else 0
+    return {t: len(REPLAY_READERS.get(t, ())) + rec for t in REPLAY_TOPICS}
+
+
 def _player_spec(plan: RunPlan) -> Any:
-    """The bag player of ``--replay``: started once the estimation nodes are connected."""
+    """The bag player of ``--replay``: started once the estimation nodes are connected.
+
+    It plays only once its own publishers have matched :func:`replay_subscribers` (a reliable
+    or best-effort message published before a subscription is matched is lost to it: the
+    estimates of the first seconds would be missing), then waits ``--delay`` 0.5 s more.
+    """
     from wheelrail_monitor.launch import NEVER, NodeSpec
 
+    expect = [f"{t}={n}" for t, n in replay_subscribers(plan).items() if n > 0]
     cmd = [sys.executable, "-m", "wheelrail_monitor", "play", str(plan.replay_bag), "--clock",
-           "--wait-for-subscribers", "10", "--delay", "2.0", "--topics", *REPLAY_TOPICS]
+           "--wait-for-subscribers", "30", "--expect-subscribers", *expect, "--delay", "0.5",
+           "--topics", *REPLAY_TOPICS]
     if plan.speedup:
         cmd += ["--rate", str(plan.speedup)]
     return NodeSpec("player", cmd, restart=NEVER, required=True)
@@ -653,9 +680,13 @@ def run_graph(plan: RunPlan, out: TextIO = sys.stdout) -> int:
             graph.start()
             graph.wait_until_connected(_connection_checks(plan), timeout=60.0)
             # Counts alone can be met by someone else's subscriber (an echo, a recorder): the
-            # scenario starts only once kalman_bank itself reads the IMU and the speed.
-            for topic in ("/wheelset/imu", "/vehicle/speed"):
-                _wait_for_reader(node, ex, topic, "kalman_bank_io", timeout=30.0)
+            # scenario starts only once kalman_bank itself reads the IMU and the speed, and
+            # fis_estimator the torque (without it, the first estimates are withheld).
+            live_inputs = ("/wheelset/imu", "/vehicle/speed", "/traction/torque")
+            for topic, readers in REPLAY_READERS.items():
+                if plan.replay_bag is not None or topic in live_inputs:
+                    for reader in readers:
+                        _wait_for_reader(node, ex, topic, reader, timeout=30.0)
             if player is not None:
                 player.start()
             else:

@@ -110,7 +110,7 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 def cmd_play(args: argparse.Namespace) -> int:
     """``play BAG [--rate R] [--loop] [--topics T ...] [--start-offset S] [--clock]
-    [--wait-for-subscribers S] [--delay S]``."""
+    [--wait-for-subscribers S] [--expect-subscribers TOPIC=N ...] [--delay S]``."""
     from wheelrail_monitor.bag.player import Player
     from wheelrail_monitor.bag.reader import BagReader
 
@@ -120,7 +120,8 @@ def cmd_play(args: argparse.Namespace) -> int:
             player = Player(node, reader, rate=args.rate, loop=args.loop, topics=args.topics,
                             start_offset=args.start_offset, clock=args.clock,
                             wait_for_subscribers=getattr(args, "wait_for_subscribers", 0.0),
-                            startup_delay=getattr(args, "delay", 0.5))
+                            startup_delay=getattr(args, "delay", 0.5),
+                            expect_subscribers=dict(getattr(args, "expect_subscribers", []) or []))
             n = player.run()
             time.sleep(0.2)  # let reliable publishers deliver what is still queued
     sys.stderr.write(f"Played {n} messages from {reader.path}\n")

@@ -13,11 +13,11 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from typing import TYPE_CHECKING, Any
 
 from wheelrail_monitor.bag.reader import BagReader, message_class
-from wheelrail_monitor.errors import BagError, ConfigError
+from wheelrail_monitor.errors import BagError, ConfigError, GraphError
 
 if TYPE_CHECKING:  # pragma: no cover
     from rclpy.node import Node
@@ -54,12 +54,19 @@ class Player:
     wait_for_subscribers : float
         Before playing, wait up to this many wall seconds until every played topic has at
         least one matched subscription (discovery on this host can take a few seconds).
+    expect_subscribers : mapping of str to int
+        Stricter than ``wait_for_subscribers``: before playing, wait until the publisher of
+        each named topic has at least this many matched subscriptions, as the publisher itself
+        counts them (a subscriber seen on the graph may not be matched yet, and a message
+        published before the match is lost to it). Waits at most ``wait_for_subscribers``
+        seconds (30 s if that is 0), then :meth:`run` raises :class:`GraphError`.
     """
 
     def __init__(self, node: Node, reader: BagReader, *, rate: float = 1.0, loop: bool = False,
                  topics: Iterable[str] = (), start_offset: float = 0.0, clock: bool = False,
                  clock_frequency: float = 40.0, depth: int = 100,
-                 startup_delay: float = 0.5, wait_for_subscribers: float = 0.0) -> None:
+                 startup_delay: float = 0.5, wait_for_subscribers: float = 0.0,
+                 expect_subscribers: Mapping[str, int] | None = None) -> None:
         from wheelrail_monitor.bag import qos as _qos
 
         if not rate > 0:
@@ -82,6 +89,13 @@ class Player:
             raise BagError(f"{reader.path}: no topic {missing[0]} in the bag "
                            f"(has: {', '.join(sorted(info)) or 'none'})")
         self.topics = sorted(wanted or info)
+        self.expect_subscribers = dict(expect_subscribers or {})
+        unplayed = [t for t in self.expect_subscribers if t not in self.topics]
+        if unplayed:
+            raise ConfigError(f"play: --expect-subscribers names {unplayed[0]}, which is not played")
+        bad = [(t, n) for t, n in self.expect_subscribers.items() if isinstance(n, bool) or not isinstance(n, int) or n < 0]
+        if bad:
+            raise ConfigError(f"play: --expect-subscribers {bad[0][0]}={bad[0][1]}: need a count >= 0")
         self._pubs: dict[str, Any] = {}
         for name in self.topics:
             t = info[name]
@@ -131,9 +145,30 @@ class Player:
             if self._stop.wait(max(0.0, until - now)):
                 return False
 
+    def _missing_subscribers(self) -> list[str]:
+        """The topics whose publisher has fewer matched subscriptions than expected."""
+        return [f"{t} has {self._pubs[t].get_subscription_count()} of {n}"
+                for t, n in sorted(self.expect_subscribers.items())
+                if t in self._pubs and self._pubs[t].get_subscription_count() < n]
+
     def run(self) -> int:
-        """Play (once, or until stopped with ``loop``); returns the messages published."""
-        if self.wait_for_subscribers > 0:
+        """Play (once, or until stopped with ``loop``); returns the messages published.
+
+        Raises
+        ------
+        GraphError
+            ``expect_subscribers`` not met within the wait.
+        """
+        if self.expect_subscribers:
+            wait = self.wait_for_subscribers if self.wait_for_subscribers > 0 else 30.0
+            deadline = time.monotonic() + wait
+            while missing := self._missing_subscribers():
+                if self._stop.is_set():
+                    return 0
+                if time.monotonic() >= deadline:
+                    raise GraphError(f"play: subscribers not matched after {wait:g} s: {'; '.join(missing)}")
+                self._stop.wait(0.02)
+        elif self.wait_for_subscribers > 0:
             deadline = time.monotonic() + self.wait_for_subscribers
             while not all(p.get_subscription_count() > 0 for p in self._pubs.values()):
                 if time.monotonic() >= deadline or self._stop.wait(0.05):
