@@ -31,7 +31,7 @@ wheelset_sim:
 kalman_bank:
   ros__parameters:
     decimation: 10              # IMU samples per /estimator/residuals message
-    poll_period: 0.005          # seconds between two drains of the input queues
+    poll_period: 0.02           # seconds between two drains of the IMU queue besides the one on each speed message
     design_curves: [C_A, C_C, C_H, C_F]  # design curves of filters 1..4 (docs/estimator.md)
     operating_fraction: 0.99    # operating point on each design curve, fraction of its peak
     model_noise: 1.0e-6         # model-error intensity [(m/s^2)^2 s]
@@ -51,6 +51,7 @@ residual_rms:
     decimation: 10              # residual samples per output: 200 Hz / 10 = 20 Hz estimates
     filters: 4                  # filters in the bank
     gap_reset: 0.1              # a gap longer than this empties the window [s]
+    diagnostics_period: 1.0     # seconds between two /diagnostics messages
 
 fis_estimator:
   ros__parameters:

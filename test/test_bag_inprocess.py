@@ -24,9 +24,13 @@ T0 = 1_700_000_000_000_000_000  # 2023-11-14 22:13:20 UTC
 
 
 @pytest.mark.ros
-def test_recorder_library_in_callers_executor(tmp_path: Path, ros_domain: int) -> None:
+@pytest.mark.parametrize("executor", ["single", "events"])
+def test_recorder_library_in_callers_executor(tmp_path: Path, ros_domain: int, executor: str) -> None:
+    """Both executors the graph can run on (nodes/common.make_executor); the events executor
+    passes no MessageInfo, so the recorder is told (``message_info=False``)."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
+    from rclpy.experimental import EventsExecutor
 
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=ros_domain)
@@ -37,8 +41,8 @@ def test_recorder_library_in_callers_executor(tmp_path: Path, ros_domain: int) -
         rec_node = rclpy.create_node("graph_recorder", context=ctx)
         writer = BagWriter(tmp_path / "graph")
         recorder = Recorder(rec_node, writer, all_topics=True, exclude="rosout|parameter_events",
-                            discovery_period=0.1, use_sim_time=False)
-        ex = SingleThreadedExecutor(context=ctx)
+                            discovery_period=0.1, use_sim_time=False, message_info=executor == "single")
+        ex = SingleThreadedExecutor(context=ctx) if executor == "single" else EventsExecutor(context=ctx)
         ex.add_node(talker)
         ex.add_node(rec_node)
         end = time.monotonic() + 20

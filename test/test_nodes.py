@@ -125,7 +125,8 @@ def test_kalman_node_matches_the_core_and_rejects_bad_samples(rig: Callable[...,
     n_good = n - len(bad)
     full = n_good // 5 * 5  # only whole batches of `decimation` samples are published
     assert r.spin_until(lambda: len(rows) >= 5 * full)
-    assert node.accepted == n_good
+    # the last sample came after its speed: the poll_period drain takes it
+    assert r.spin_until(lambda: node.accepted >= n_good) and node.accepted == n_good
     got = np.array(rows).reshape(-1, 5)
     bank = KalmanBank(load_params(), ImuModel(rate=200.0))
     good = [k for k in range(n) if k not in bad][:full]

@@ -43,6 +43,7 @@ from wheelrail_monitor.nodes.common import QOS, STALE, WARN, float_to_stamp  # n
 from wheelrail_monitor.params import load_params  # noqa: E402
 from wheelrail_monitor.paths import config_path  # noqa: E402
 from wheelrail_monitor.pipeline import run_lockstep  # noqa: E402
+from wheelrail_monitor.run_cmd import unmet_links  # noqa: E402
 from wheelrail_monitor.scenario import single_curve  # noqa: E402
 
 pytestmark = pytest.mark.graph
@@ -119,8 +120,11 @@ def test_bad_sensor_data_is_rejected_reported_and_recovered_from(estimators: Gra
     node.create_subscription(Bool, "/adhesion/valid", lambda m: seen.valid.append((time.monotonic(), m.data)),
                              QOS["output"])
 
+    links: dict[str, dict[str, str]] = {}
+
     def on_diag(m: DiagnosticArray) -> None:
         for st in m.status:
+            links[st.name] = {kv.key: kv.value for kv in st.values}
             seen.diags.append((time.monotonic(), st.name, int.from_bytes(st.level, "little"), st.message))
 
     node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, QOS["diagnostics"])
@@ -136,8 +140,19 @@ def test_bad_sensor_data_is_rejected_reported_and_recovered_from(estimators: Gra
                                          "/traction/torque": (1, 1), "/estimator/residuals": (1, 1),
                                          "/estimator/residual_rms": (1, 1), "/adhesion/estimate": (1, 1)},
                                         timeout=60.0)
-        deadline = time.monotonic() + 10.0
-        while pub_imu.get_subscription_count() < 1 and time.monotonic() < deadline:
+        # Seen on the graph is not matched: wait until every endpoint pair is (as the nodes and
+        # this test's publishers count them), or the first seconds of data may be lost.
+        expect = {"wheelrail_monitor: kalman_bank": {"matched publishers /wheelset/imu": 1,
+                                                     "matched publishers /vehicle/speed": 1,
+                                                     "matched subscriptions /estimator/residuals": 1},
+                  "wheelrail_monitor: residual_rms": {"matched publishers /estimator/residuals": 1,
+                                                      "matched subscriptions /estimator/residual_rms": 1},
+                  "wheelrail_monitor: adhesion": {"matched publishers /estimator/residual_rms": 1,
+                                                  "matched publishers /traction/torque": 1,
+                                                  "matched subscriptions /adhesion/estimate_stamped": 1}}
+        deadline = time.monotonic() + 30.0
+        while (unmet_links(dict(links), expect) or min(p.get_subscription_count() for p in (pub_imu, pub_v, pub_tq)) < 1):
+            assert time.monotonic() < deadline, unmet_links(dict(links), expect)
             time.sleep(0.05)
 
         def in_fault(name: str, t: float) -> bool:

@@ -65,10 +65,10 @@ ESTIMATION_NODES = ("kalman_bank", "residual_rms", "fis_estimator")
 REPLAY_TOPICS = ("/wheelset/imu", "/vehicle/speed", "/traction/torque", "/traction/torque_cmd",
                  "/wheelset/true_adhesion")
 #: The nodes (as the graph names them) that read each played topic in ``--replay``: the
-#: estimation nodes read through their hidden ``<node>_io`` nodes, the live view is ``run`` itself.
+#: estimation nodes drain queues through hidden ``<node>_io`` nodes, the live view is ``run`` itself.
 REPLAY_READERS: dict[str, tuple[str, ...]] = {
     "/wheelset/imu": ("kalman_bank_io",),
-    "/vehicle/speed": ("kalman_bank_io",),
+    "/vehicle/speed": ("kalman_bank",),
     "/traction/torque": ("fis_estimator_io",),
     "/traction/torque_cmd": ("fis_estimator_io",),
     "/wheelset/true_adhesion": ("wheelrail_monitor_view",),
@@ -370,6 +370,8 @@ class LiveView:
         self.torque: float | None = None
         self.level = "-"
         self.valid = False
+        #: the newest key/value pairs of each diagnostic status, by status name
+        self.diag_values: dict[str, dict[str, str]] = {}
         self.series: list[tuple[float, float]] = []
         self.truth_series: list[tuple[float, float]] = []
         self._next_print = 1.0
@@ -414,6 +416,7 @@ class LiveView:
 
     def _on_diag(self, msg: Any) -> None:
         for st in msg.status:
+            self.diag_values[st.name] = {kv.key: kv.value for kv in st.values}
             if st.name == "wheelrail_monitor: adhesion":
                 self.level = self._names.get(int.from_bytes(st.level, "little"), "?")
 
@@ -627,6 +630,57 @@ def _connection_checks(plan: RunPlan) -> dict[str, tuple[int, int]]:
     return checks
 
 
+def link_expectations(plan: RunPlan) -> dict[str, dict[str, int]]:
+    """The matched endpoints each estimation node must report before the scenario (or the
+    replay) starts: diagnostic status name -> {value key: minimum count}.
+
+    See :meth:`wheelrail_monitor.nodes.common.GraphNode.watch_links`. Each output must be
+    matched with its reader downstream (and the recorder of ``--record``), each input with its
+    publisher; in ``--replay`` the inputs come from the player, which checks its own matches.
+    """
+    rec = 1 if plan.record_dir is not None else 0
+    expect = {
+        "wheelrail_monitor: kalman_bank": {"matched subscriptions /estimator/residuals": 1 + rec},
+        "wheelrail_monitor: residual_rms": {"matched publishers /estimator/residuals": 1,
+                                            "matched subscriptions /estimator/residual_rms": 1 + rec},
+        "wheelrail_monitor: adhesion": {"matched publishers /estimator/residual_rms": 1,
+                                        "matched subscriptions /adhesion/estimate": 1 + rec,
+                                        "matched subscriptions /adhesion/estimate_stamped": 1 + rec},
+    }
+    if plan.replay_bag is None:
+        expect["wheelrail_monitor: kalman_bank"].update({"matched publishers /wheelset/imu": 1,
+                                                         "matched publishers /vehicle/speed": 1})
+        expect["wheelrail_monitor: adhesion"]["matched publishers /traction/torque"] = 1
+    return expect
+
+
+def unmet_links(seen: dict[str, dict[str, str]], expect: dict[str, dict[str, int]]) -> list[str]:
+    """The links of ``expect`` that the diagnostics ``seen`` do not (yet) show matched."""
+    unmet = []
+    for name, want in expect.items():
+        have = seen.get(name)
+        if have is None:
+            unmet.append(f"no diagnostics from '{name}'")
+            continue
+        for key, n in want.items():
+            try:
+                got = int(have.get(key, "-1"))
+            except ValueError:
+                got = -1
+            if got < n:
+                unmet.append(f"{name}: {key} is {'unknown' if got < 0 else got} (need {n})")
+    return unmet
+
+
+def _wait_for_links(view: LiveView, executor: Any, expect: dict[str, dict[str, int]], timeout: float) -> None:
+    """Spin until the estimation nodes report every link of ``expect`` matched."""
+    end = time.monotonic() + timeout
+    while unmet := unmet_links(view.diag_values, expect):
+        if time.monotonic() >= end:
+            raise GraphError(f"the graph's endpoints are not matched after {timeout:g} s: " + "; ".join(unmet))
+        executor.spin_once(timeout_sec=0.05)
+
+
 def _wait_for_reader(node: Any, executor: Any, topic: str, reader: str, timeout: float) -> None:
     """Wait until node ``reader`` has a subscription on ``topic`` (as seen from this process)."""
     end = time.monotonic() + timeout
@@ -662,16 +716,14 @@ def _end_grace(plan: RunPlan) -> float:
 
 def run_graph(plan: RunPlan, out: TextIO = sys.stdout) -> int:
     """Run the graph as separate processes (see module docstring)."""
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-
     from wheelrail_monitor.launch import Graph
+    from wheelrail_monitor.nodes.common import make_executor
 
     end_name = "player" if plan.replay_bag is not None else "wheelset_sim"
     code = 0
     with _view_node(plan) as (ctx, node):
         view = LiveView(node, plan, out)
-        ex = SingleThreadedExecutor(context=ctx)
+        ex = make_executor(ctx)
         ex.add_node(node)
         graph = Graph(_specs(plan), domain_id=plan.domain_id)
         player = Graph([_player_spec(plan)], domain_id=plan.domain_id) if plan.replay_bag is not None else None
@@ -687,6 +739,8 @@ def run_graph(plan: RunPlan, out: TextIO = sys.stdout) -> int:
                 if plan.replay_bag is not None or topic in live_inputs:
                     for reader in readers:
                         _wait_for_reader(node, ex, topic, reader, timeout=30.0)
+            # ... and only once every endpoint between the nodes is matched, as the nodes report
+            _wait_for_links(view, ex, link_expectations(plan), timeout=30.0)
             if player is not None:
                 player.start()
             else:
@@ -754,15 +808,17 @@ def run_single_process(plan: RunPlan, out: TextIO = sys.stdout) -> int:
             from wheelrail_monitor.bag import BagWriter, Recorder
 
             writer = BagWriter(plan.record_dir, force=plan.force)
+            from wheelrail_monitor.nodes.common import executor_kind
+
             recorder = Recorder(view_node, writer, all_topics=True, exclude="^/(rosout|parameter_events)$",
-                                use_sim_time=True)
+                                use_sim_time=True, message_info=executor_kind() != "events")
         sim = nodes[0] if plan.replay_bag is None else None
         if sim is not None:
             # give discovery a moment inside the process, then start the scenario clock
             t0 = time.monotonic()
-            from rclpy.executors import SingleThreadedExecutor
+            from wheelrail_monitor.nodes.common import make_executor
 
-            ex = SingleThreadedExecutor(context=ctx)
+            ex = make_executor(ctx)
             for n in [*nodes, view_node]:
                 ex.add_node(n)
             while time.monotonic() - t0 < 10.0:

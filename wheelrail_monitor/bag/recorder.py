@@ -76,6 +76,11 @@ class Recorder:
         ``False``: set the node's ``use_sim_time`` now and leave it.
     callback_group : rclpy CallbackGroup, optional
         Group for the subscriptions and the timer.
+    message_info : bool
+        Subscription callbacks take the message *and* its ``MessageInfo`` (rclpy's own
+        executors); the log time is then the middleware's reception time (system clock, unless
+        simulated time is on). ``False`` for an executor that passes the message only
+        (``rclpy.experimental.EventsExecutor``): every log time comes from the node's clock.
 
     Raises
     ------
@@ -87,7 +92,7 @@ class Recorder:
                  all_topics: bool = False, exclude: str | None = None,
                  include_hidden: bool = False, discovery_period: float = 0.5,
                  depth: int = 1000, use_sim_time: bool | None = None,
-                 callback_group: Any = None) -> None:
+                 callback_group: Any = None, message_info: bool = True) -> None:
         from rclpy.clock import Clock, ClockType
 
         from wheelrail_monitor.rosutil import expand_topic
@@ -105,12 +110,13 @@ class Recorder:
         self._hidden = include_hidden
         self._depth = int(depth)
         self._group = callback_group
+        self._with_info = bool(message_info)
         self._auto_sim = use_sim_time is None
         self._clock = node.get_clock()
         if use_sim_time is not None:
             self._set_sim_time(bool(use_sim_time))
         self._subs: dict[str, Subscription] = {}
-        self._pending: list[tuple[str, bytes, int]] = []
+        self._pending: list[tuple[str, bytes, int | None]] = []
         self._lock = threading.RLock()
         self._stopped = False
         self._warned: set[str] = set()
@@ -178,9 +184,13 @@ class Recorder:
         def callback(data: bytes, info: dict[str, Any]) -> None:
             self._on_message(topic, holder[0], data, info)
 
+        def callback_message_only(data: bytes) -> None:
+            self._on_message(topic, holder[0], data, {})
+
         # no QoS event handlers: each one is an extra entity in every executor wait set
         sub = self.node.create_subscription(
-            cls, topic, callback, qos, raw=True, callback_group=self._group,
+            cls, topic, callback if self._with_info else callback_message_only, qos, raw=True,
+            callback_group=self._group,
             event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
         holder.append(sub)
         self._subs[topic] = sub
@@ -193,8 +203,8 @@ class Recorder:
         return t
 
     def _store(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
-        pub = int(info.get("source_timestamp") or 0)
-        received = info.get("received_timestamp")
+        pub = int(info.get("source_timestamp") or 0) or None  # None: unknown, the writer uses the log time
+        received = info.get("received_timestamp") if self._with_info else None
         if received and not self._sim_time_on():
             t: int | None = int(received)  # the middleware's reception time (system clock)
         else:

@@ -16,6 +16,7 @@ none is lost as long as the queue depth covers a poll period plus any scheduling
 from __future__ import annotations
 
 import math
+import os
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -173,7 +174,7 @@ class DrainingSubscription:
         self._sub = self._io.create_subscription(msg_type, topic, lambda _m: None, qos)
         self._callback = callback
         self.taken = 0
-        self.topic = self._sub.topic_name
+        self.topic = self.topic_name = self._sub.topic_name
         self._timer = (owner.create_timer(poll_period, self.drain, clock=steady_clock())
                        if poll_period is not None else None)
 
@@ -191,9 +192,12 @@ class DrainingSubscription:
         return n
 
     def publisher_count(self) -> int:
-        """Publishers matched on the topic."""
-        return self._sub.get_publisher_count() if hasattr(self._sub, "get_publisher_count") else \
-            self._io.count_publishers(self.topic)
+        """Publishers matched with this subscription."""
+        return int(self._sub.get_publisher_count())
+
+    def get_publisher_count(self) -> int:
+        """As :meth:`rclpy.subscription.Subscription.get_publisher_count` (a link endpoint)."""
+        return self.publisher_count()
 
     def destroy(self) -> None:
         """Destroy the companion node."""
@@ -231,6 +235,45 @@ class GraphNode(Node):
         self.exit_code = 0
         self._diag_pub: Any = None
         self._drains: list[DrainingSubscription] = []
+        self._links: list[tuple[str, Any]] = []
+        self._link_counts: dict[str, int] | None = None
+
+    def watch_links(self, *, inputs: Sequence[Any], outputs: Sequence[Any], period: float = 0.1) -> None:
+        """Report the matched endpoints of the node's pipeline topics on ``/diagnostics``.
+
+        A subscriber seen on the ROS graph is not yet matched with a publisher: until the DDS
+        endpoints of both are matched, every message between them is lost (with Fast DDS a
+        missed discovery message delays the match by seconds). So each estimation node states
+        its matches: the values ``matched publishers <topic>`` (per input subscription) and
+        ``matched subscriptions <topic>`` (per output publisher) of :meth:`link_values` join its
+        diagnostics, and a ``period`` timer (steady clock) publishes the diagnostics at once
+        when a count changes. ``run`` starts the scenario, or the replay, only when every
+        link is matched (``run_cmd.link_expectations``).
+
+        Parameters
+        ----------
+        inputs : sequence of Subscription or DrainingSubscription
+        outputs : sequence of Publisher
+        period : float
+            Seconds between two looks at the counts.
+        """
+        self._links = ([(f"matched publishers {e.topic_name}", e) for e in inputs]
+                       + [(f"matched subscriptions {e.topic_name}", e) for e in outputs])
+        self.create_timer(period, self._look_at_links, clock=steady_clock())
+
+    def link_values(self) -> dict[str, int]:
+        """The matched-endpoint counts of :meth:`watch_links`, by diagnostic key."""
+        return {key: int(e.get_publisher_count() if key.startswith("matched publishers") else
+                         e.get_subscription_count()) for key, e in self._links}
+
+    def _look_at_links(self) -> None:
+        counts = self.link_values()
+        if counts != self._link_counts:
+            self._link_counts = counts
+            self.report()
+
+    def report(self) -> None:
+        """Publish this node's diagnostics now (the estimation nodes override it)."""
 
     def draining(self, msg_type: type, topic: str, qos: QoSProfile, callback: Callable[[Any], None],
                  poll_period: float | None) -> DrainingSubscription:
@@ -262,9 +305,41 @@ class NodeRun:
     exit_code: int
 
 
+#: Environment variable choosing the executor of the graph's processes (:func:`make_executor`).
+EXECUTOR_ENV = "WHEELRAIL_EXECUTOR"
+EXECUTORS = ("events", "single")
+
+
+def executor_kind() -> str:
+    """``events`` (the default) or ``single``, from ``$WHEELRAIL_EXECUTOR``."""
+    kind = os.environ.get(EXECUTOR_ENV, "").strip().lower() or "events"
+    if kind not in EXECUTORS:
+        raise ConfigError(f"{EXECUTOR_ENV}={kind!r}: want one of {', '.join(EXECUTORS)}")
+    return kind
+
+
+def make_executor(context: Any) -> Any:
+    """The executor every process of the graph spins its nodes on.
+
+    ``rclpy.experimental.EventsExecutor`` (Jazzy; C++, driven by the middleware's
+    new-message, timer and event callbacks) unless ``WHEELRAIL_EXECUTOR=single`` asks for
+    rclpy's ``SingleThreadedExecutor``, which rebuilds a wait set at every wake-up. Measured
+    side by side (``bench/bench_graph.py --executor events|single``, docs/bench_graph.md): the
+    events executor costs about 40 % less CPU per message in every node and is what brings the
+    200 Hz IMU-to-estimate latency p99 under 10 ms. Both give the same estimates (the nodes work
+    from stamps); only ``spin_once(timeout_sec=...)``, ``spin_until_future_complete``,
+    ``add_node``/``remove_node`` and ``shutdown`` are used, which both provide.
+    """
+    if executor_kind() == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor(context=context)
+    return SingleThreadedExecutor(context=context)
+
+
 def spin_nodes(nodes: Sequence[Node], *, stop_when: Callable[[], bool] | None = None) -> int:
-    """Spin nodes on one single-threaded executor until shutdown or ``stop_when()``."""
-    ex = SingleThreadedExecutor(context=nodes[0].context)
+    """Spin nodes on one executor (:func:`make_executor`) until shutdown or ``stop_when()``."""
+    ex = make_executor(nodes[0].context)
     for n in nodes:
         ex.add_node(n)
     try:

@@ -80,7 +80,8 @@ class FisEstimatorNode(GraphNode):
         self.pub_valid = self.create_publisher(Bool, "/adhesion/valid", QOS["output"])
         self.pub_stamped = self.create_publisher(Vector3Stamped, "/adhesion/estimate_stamped", QOS["output"])
         self._stamped_msg = Vector3Stamped()
-        self.create_subscription(Float64MultiArray, "/estimator/residual_rms", self._on_rms, QOS["internal"])
+        self._sub_rms = self.create_subscription(Float64MultiArray, "/estimator/residual_rms", self._on_rms,
+                                                 QOS["internal"])
         # The torques (control rate, 200 Hz) are drained, not woken up for: when a residual
         # message arrives (it needs them) and every 50 ms; 20 wake-ups per second instead of 400.
         self._sub_torque = self.draining(WrenchStamped, "/traction/torque", QOS["control_stream"],
@@ -104,8 +105,9 @@ class FisEstimatorNode(GraphNode):
         self.message = "waiting for input"
         self.published = 0
         self.withheld = 0
-        self.create_timer(self.diag_period, self._diagnostics, clock=steady_clock())
+        self.create_timer(self.diag_period, self.report, clock=steady_clock())
         self.create_timer(0.1, self._watchdog, clock=steady_clock())
+        self.watch_links(inputs=[self._sub_rms, self._sub_torque], outputs=[self.pub_est, self.pub_stamped])
 
     # -- inputs ---------------------------------------------------------------------------
     def _drain_torques(self) -> None:
@@ -229,7 +231,7 @@ class FisEstimatorNode(GraphNode):
         changed = level != self.level_now
         self.level_now, self.message = level, message
         if changed:
-            self._diagnostics()
+            self.report()
 
     def _watchdog(self) -> None:
         if time.monotonic() - self._last_input_wall > self.stale_timeout and self.level_now != STALE:
@@ -237,15 +239,16 @@ class FisEstimatorNode(GraphNode):
             self.message = (f"no residual input for {self.stale_timeout:g} s: the IMU or an upstream node "
                             "stopped; estimate withheld")
             self.pub_valid.publish(Bool(data=False))
-            self._diagnostics()
+            self.report()
 
-    def _diagnostics(self) -> None:
+    def report(self) -> None:
         values: dict[str, Any] = {"estimate": self.estimate if self.estimate is not None else "none",
                                   "published": self.published, "withheld": self.withheld,
                                   "low_adhesion_threshold": self.low}
         if hasattr(self, "_r"):
             values.update({f"r{i + 1}": x for i, x in enumerate(self._r)})
             values["torque_ratio"] = self._torque
+        values.update(self.link_values())
         stamp = float_to_stamp(self._t_rms) if self._t_rms > -math.inf else None
         self.publish_diagnostics([diagnostic_status(_NAME, self.level_now, self.message, values)], stamp=stamp)
 

@@ -1,10 +1,16 @@
 """``kalman_bank``: IMU samples to filter residuals (eq. 2-3), a thin node over ``kalman.KalmanBank``.
 
-Subscribes ``/wheelset/imu`` (``sensor_msgs/Imu``, drained every ``poll_period``; QoS best
-effort, keep last 2000) and ``/vehicle/speed`` (``geometry_msgs/TwistStamped``, drained; the
-speed schedules the gains). Each IMU sample is filtered with the last speed whose stamp is not
-after its own (it waits up to ``speed_wait`` s of wall time for it), so the result does not
-depend on message timing. Publishes ``/estimator/residuals``
+Subscribes ``/wheelset/imu`` (``sensor_msgs/Imu``, QoS best effort, keep last 2000; never one
+wake-up per sample: the queue is drained) and ``/vehicle/speed`` (``geometry_msgs/TwistStamped``,
+reliable; the speed schedules the gains). Each IMU sample is filtered with the last speed whose
+stamp is not after its own (it waits up to ``speed_wait`` s of wall time for it), so the result
+does not depend on message timing.
+
+When the IMU queue is drained: on every speed message (the simulator publishes the speed of a
+control instant right after the IMU sample of the same stamp, so the samples up to it are ready
+the moment their speed is; at 200 Hz control this costs the wake-ups a 5 ms drain timer would,
+without its 0-5 ms wait), and every ``poll_period`` besides (IMU without any speed publisher,
+such as a bag of IMU only, or a sample that arrives after its speed). Publishes ``/estimator/residuals``
 (``std_msgs/Float64MultiArray``, reliable): every ``decimation`` IMU samples one message with a
 ``samples x (1 + n)`` matrix, rows ``[t, E_1, ..., E_n]`` (``t`` the IMU stamp [s]), the layout
 dims labelled ``sample`` and ``t,E1..En``.
@@ -48,7 +54,8 @@ class KalmanBankNode(GraphNode):
         P = self.params
         rate = P.float_("rate", 200.0, "IMU sampling rate the filters are discretised for [Hz]", 10.0, 2000.0)
         self.decimation = P.int_("decimation", 10, "IMU samples per residual message", 1, 10000)
-        poll = P.float_("poll_period", 0.005, "seconds between two drains of the input queues", 0.0005, 0.1)
+        poll = P.float_("poll_period", 0.02, "seconds between two drains of the IMU queue besides the drain "
+                        "on each speed message", 0.0005, 0.1)
         self.default_speed = P.float_("initial_speed", 30.0, "speed until the first speed message [m/s]", 0.0, 120.0)
         self.max_yaw = P.float_("max_yaw_rate", 2.0, "yaw rates beyond this are rejected [rad/s]", 0.01, 100.0)
         self.max_acc = P.float_("max_lat_acc", 50.0, "lateral accelerations beyond this are rejected [m/s^2]",
@@ -64,8 +71,9 @@ class KalmanBankNode(GraphNode):
 
         self.pub = self.create_publisher(Float64MultiArray, "/estimator/residuals", QOS["internal"])
         self.sub_imu = self.draining(Imu, "/wheelset/imu", QOS["imu"], self._queue_imu, None)
-        self.sub_speed = self.draining(TwistStamped, "/vehicle/speed", QOS["control_stream"], self._on_speed,
-                                       None)
+        # The speed wakes the node (see module docstring); the IMU samples are drained then.
+        self.sub_speed = self.create_subscription(TwistStamped, "/vehicle/speed", self._on_speed_msg,
+                                                  QOS["control_stream"])
         self.speed_wait = P.float_("speed_wait", 1.0, "wall seconds an IMU sample waits for its speed", 0.0, 10.0)
         self.create_timer(poll, self._drain, clock=steady_clock())
         self.speed = self.default_speed
@@ -84,7 +92,8 @@ class KalmanBankNode(GraphNode):
         self._msg.layout.dim = [MultiArrayDimension(label="sample", size=self.decimation, stride=self.decimation * (n + 1)),
                                 MultiArrayDimension(label="t," + ",".join(f"E{i + 1}" for i in range(n)),
                                                     size=n + 1, stride=n + 1)]
-        self.create_timer(self.diag_period, self._diagnostics)
+        self.create_timer(self.diag_period, self.report)
+        self.watch_links(inputs=[self.sub_imu, self.sub_speed], outputs=[self.pub])
 
     @staticmethod
     def _bank(P: Any, rate: float) -> KalmanBank:
@@ -101,12 +110,16 @@ class KalmanBankNode(GraphNode):
         wheelset_file = P.str_("wheelset_file", "", "wheelset parameter YAML (empty: config/wheelset.yaml)")
         return KalmanBank(load_params(wheelset_file or None), ImuModel(rate=rate), config=cfg)
 
+    def _on_speed_msg(self, msg: TwistStamped) -> None:
+        self._on_speed(msg)
+        self._drain()
+
     def _drain(self) -> None:
-        """Speeds first, then IMU samples; a sample is filtered with the speed of its own stamp."""
-        self.sub_speed.drain()
+        """Take the queued IMU samples and filter those whose speed is known (a sample is
+        filtered with the speed of its own stamp)."""
         self.sub_imu.drain()
         now = time.monotonic()
-        no_speed = self.sub_speed.publisher_count() == 0 and not self._speeds
+        no_speed = not self._speeds and self.count_publishers(self.sub_speed.topic_name) == 0
         while self._imu_wait:
             msg, arrived = self._imu_wait[0]
             t = stamp_to_float(msg.header.stamp)
@@ -169,12 +182,13 @@ class KalmanBankNode(GraphNode):
         self.pub.publish(self._msg)
         self._rows = []
 
-    def _diagnostics(self) -> None:
+    def report(self) -> None:
         new = {k: v - self._rejected_reported[k] for k, v in self.rejected.items() if v > self._rejected_reported[k]}
         self._rejected_reported.update(new)
         values: dict[str, Any] = {"accepted": self.accepted, "resets": self.resets, "speed": self.speed,
                                   "imu_publishers": self.sub_imu.publisher_count()}
         values.update({f"rejected ({k})": v for k, v in self.rejected.items()})
+        values.update(self.link_values())
         parts = []
         if new:
             parts.append("rejected input: " + "; ".join(f"{k} x{v}" for k, v in new.items()))

@@ -8,6 +8,11 @@ whole window has been seen since the start or the last reset, else 0.0.
 
 A row whose stamp is more than ``gap_reset`` seconds after the previous one empties the
 window first (the filters have been reset by ``kalman_bank`` for the same reason).
+
+``/diagnostics`` (status ``wheelrail_monitor: residual_rms``) every ``diagnostics_period``
+and when a link count changes: OK, or WARN after malformed residual messages; values
+``published``, ``bad_messages``, ``window_full`` and the matched endpoints
+(:meth:`GraphNode.watch_links`).
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ from typing import Any
 import numpy as np
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from wheelrail_monitor.nodes.common import QOS, GraphNode, run_node
+from wheelrail_monitor.nodes.common import OK, QOS, WARN, GraphNode, diagnostic_status, run_node, steady_clock
 from wheelrail_monitor.window import SlidingRms, normalise
 
 __all__ = ["ResidualRmsNode", "main"]
@@ -46,6 +51,11 @@ class ResidualRmsNode(GraphNode):
         self._out.layout.dim = [MultiArrayDimension(
             label="t," + ",".join(f"r{i + 1}" for i in range(self.n)) + ",full", size=self.n + 2, stride=self.n + 2)]
         self.bad_messages = 0
+        self._bad_reported = 0
+        self.published = 0
+        diag_period = P.float_("diagnostics_period", 1.0, "seconds between diagnostics", 0.1, 60.0)
+        self.create_timer(diag_period, self.report, clock=steady_clock())
+        self.watch_links(inputs=[self.sub], outputs=[self.pub])
 
     def _on_rows(self, msg: Float64MultiArray) -> None:
         data = np.asarray(msg.data, dtype=float)
@@ -67,6 +77,19 @@ class ResidualRmsNode(GraphNode):
                 r = normalise(rms)
                 self._out.data = [t, *r.tolist(), 1.0 if self.rms.full else 0.0]
                 self.pub.publish(self._out)
+                self.published += 1
+
+    def report(self) -> None:
+        """``/diagnostics``: OK, or WARN after malformed residual messages; counts and links."""
+        values: dict[str, Any] = {"published": self.published, "bad_messages": self.bad_messages,
+                                  "window_full": self.rms.full}
+        values.update(self.link_values())
+        if self.bad_messages > self._bad_reported:
+            level, text = WARN, f"ignored {self.bad_messages - self._bad_reported} malformed residual message(s)"
+        else:
+            level, text = OK, "windowing"
+        self._bad_reported = self.bad_messages
+        self.publish_diagnostics([diagnostic_status("wheelrail_monitor: residual_rms", level, text, values)])
 
 
 def main(args: list[str] | None = None) -> int:

@@ -2,8 +2,11 @@
 
 Subscribes ``/wheelset/joint_states`` (``sensor_msgs/JointState``: velocities of
 ``wheel_right`` and ``wheel_left`` [rad/s]) and ``/vehicle/speed``
-(``geometry_msgs/TwistStamped``, ``twist.linear.x`` [m/s]); both reliable. For every pair with
-the same stamp it runs one controller step and publishes
+(``geometry_msgs/TwistStamped``, ``twist.linear.x`` [m/s]); both reliable. The speed message
+wakes the node and the queued wheel speeds are drained then (the simulator publishes them just
+before the speed of the same stamp), so a control step costs one wake-up, not two; a 20 ms
+drain besides takes wheel speeds that come after their speed. For every pair with the same
+stamp it runs one controller step and publishes
 
 * ``/traction/torque_cmd`` (``std_msgs/Float64``, reliable): the torque [N m] (CONTRACT);
 * ``/traction/torque`` (``geometry_msgs/WrenchStamped``, reliable): the same torque as
@@ -26,7 +29,7 @@ from std_msgs.msg import Float64, String
 
 from wheelrail_monitor.control import PiTuning, TractionController
 from wheelrail_monitor.errors import ConfigError
-from wheelrail_monitor.nodes.common import QOS, GraphNode, run_node, stamp_to_float
+from wheelrail_monitor.nodes.common import QOS, GraphNode, run_node, stamp_to_float, steady_clock
 from wheelrail_monitor.params import load_params
 
 __all__ = ["TractionPiNode", "main"]
@@ -70,8 +73,13 @@ class TractionPiNode(GraphNode):
         self.pub_cmd = self.create_publisher(Float64, "/traction/torque_cmd", QOS["control"])
         self.pub_stamped = self.create_publisher(WrenchStamped, "/traction/torque", QOS["control"])
         self.pub_mode = self.create_publisher(String, "/traction/mode", QOS["output"])
-        self.create_subscription(JointState, "/wheelset/joint_states", self._on_joint, QOS["control"])
+        # One wake-up per control step: the speed message wakes the node, the wheel speeds of the
+        # same stamp (published just before it) are drained then; a 20 ms drain besides takes
+        # wheel speeds that arrive after their speed.
+        self._sub_joint = self.draining(JointState, "/wheelset/joint_states", QOS["control_stream"],
+                                        self._on_joint, None)
         self.create_subscription(TwistStamped, "/vehicle/speed", self._on_speed, QOS["control"])
+        self.create_timer(0.02, self._sub_joint.drain, clock=steady_clock())
         self._joint: dict[int, tuple[float, float]] = {}
         self._speed: dict[int, float] = {}
         self._t_last = -math.inf
@@ -102,6 +110,7 @@ class TractionPiNode(GraphNode):
     def _on_speed(self, msg: TwistStamped) -> None:
         k = self._key(msg.header.stamp)
         self._speed[k] = float(msg.twist.linear.x)
+        self._sub_joint.drain()
         self._try(k, msg.header.stamp)
 
     def _try(self, k: int, stamp: Any) -> None:
