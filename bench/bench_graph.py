@@ -206,21 +206,6 @@ c1, p1, w1 = n, time.process_time(), time.monotonic()
 print(json.dumps({"mode": mode, "count": c1 - c0, "cpu_s": p1 - p0, "wall_s": w1 - w0}), flush=True)
 """
 
-#: With ``--executor events``: put first on the PYTHONPATH of ``run`` and of every node process,
-#: so that ``SingleThreadedExecutor(context=...)`` (what ``nodes/common.spin_nodes`` and the entry
-#: script create) yields rclpy's EventsExecutor: the graph as it would run with proposal 1 of
-#: docs/bench_graph.md, without changing its code.
-EVENTS_SHIM = r"""
-import os
-if os.environ.get("BENCH_GRAPH_EXECUTOR") == "events":
-    import rclpy.executors as _executors
-    from rclpy.experimental import EventsExecutor as _EventsExecutor
-
-    def _events_executor(*args, context=None, **kwargs):
-        return _EventsExecutor(context=context)
-
-    _executors.SingleThreadedExecutor = _events_executor
-"""
 
 PROBE_MODES = {  # mode: what it measures
     "sub-st": "subscription callback per message, SingleThreadedExecutor (the bare_sub baseline)",
@@ -329,7 +314,6 @@ class BenchNode:
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import Vector3Stamped
         from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from rclpy.signals import SignalHandlerOptions
         from rosgraph_msgs.msg import Clock
@@ -374,7 +358,12 @@ class BenchNode:
         from wheelrail_monitor.nodes.common import steady_clock
 
         n.create_timer(0.005, self._drain_speed, clock=steady_clock())
-        self.ex = SingleThreadedExecutor(context=self.ctx)
+        # The same executor as the graph's (WHEELRAIL_EXECUTOR, nodes/common.make_executor): on
+        # SingleThreadedExecutor this observer alone cost about 15 % of a core, which the graph
+        # then competed with for the 2 CPUs.
+        from wheelrail_monitor.nodes.common import make_executor
+
+        self.ex = make_executor(self.ctx)
         self.ex.add_node(n)
         self._stop = threading.Event()
         self.thread = threading.Thread(target=self._spin, name="bench-spin", daemon=True)
@@ -505,7 +494,7 @@ def pick_domain(first: int, candidates: Sequence[int]) -> int:
 
 
 def run_once(rate: float, duration: float, domain: int, curve: str, tmp: Path, *,
-             extra_params: Sequence[Path] = (), executor: str = "default",
+             extra_params: Sequence[Path] = (), executor: str = "events",
              profile_dir: Path | None = None, py_spy: str | None = None, raw_dir: Path | None = None
              ) -> dict[str, Any]:
     """One benchmark run at IMU rate ``rate``; returns every figure (see module docstring)."""
@@ -516,6 +505,7 @@ def run_once(rate: float, duration: float, domain: int, curve: str, tmp: Path, *
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env.get("ROS_AUTOMATIC_DISCOVERY_RANGE") or "LOCALHOST"
     env["PYTHONUNBUFFERED"] = "1"
     os.environ["ROS_DOMAIN_ID"] = str(domain)
+    os.environ["WHEELRAIL_EXECUTOR"] = executor  # this process's observer too (BenchNode)
 
     bench = BenchNode(domain)
     bare_pub = _start([sys.executable, "-c", BARE_PUB, str(rate)], env, tmp / f"bare_pub_{rate:g}.out")
@@ -524,12 +514,7 @@ def run_once(rate: float, duration: float, domain: int, curve: str, tmp: Path, *
                "--duration", f"{duration:g}", "--speedup", "1", "--quiet"]
     load0 = os.getloadavg()
     run_env = dict(env)
-    if executor == "events":
-        shim = tmp / "events_shim"
-        shim.mkdir(exist_ok=True)
-        (shim / "sitecustomize.py").write_text(EVENTS_SHIM, encoding="utf-8")
-        run_env["PYTHONPATH"] = os.pathsep.join([str(shim), *filter(None, [env.get("PYTHONPATH")])])
-        run_env["BENCH_GRAPH_EXECUTOR"] = "events"
+    run_env["WHEELRAIL_EXECUTOR"] = executor  # nodes/common.make_executor, in run and every node
     run = _start(run_cmd, run_env, tmp / f"run_{rate:g}.out")
     # bare_sub joins only once the scenario has started: `run` and the simulator's
     # wait_for_subscribers count *any* subscriber of /wheelset/imu, so an earlier bare_sub can
@@ -1040,8 +1025,9 @@ def main() -> int:
                     help="further params file(s) for the graph, over the bench's own (to try a change)")
     ap.add_argument("--nice", type=int, default=None,
                     help="run this bench and everything it starts at this nice value (e.g. -10, root only)")
-    ap.add_argument("--executor", choices=("default", "events"), default="default",
-                    help="events: run the graph on rclpy.experimental.EventsExecutor (a sitecustomize shim)")
+    ap.add_argument("--executor", choices=("events", "single"), default="events",
+                    help="the graph's executor (WHEELRAIL_EXECUTOR): rclpy.experimental.EventsExecutor, the "
+                         "default, or SingleThreadedExecutor")
     ap.add_argument("--no-probes", action="store_true", help="skip the executor comparison")
     ap.add_argument("--probe-rate", type=float, default=1000.0, help="Imu rate of the executor comparison [Hz]")
     ap.add_argument("--raw", type=Path, default=None, help="save the (wall, clock) and estimate pairs as .npz here")
