@@ -244,3 +244,36 @@ def test_a_killed_simulator_ends_the_run_with_status_1(tmp_path: Path, ros_domai
     assert marked_processes(MARK, marker) == []
     assert BagReader(bag).complete  # the recorder was stopped cleanly
     assert len(imu_stamps(bag)) > 300  # what was recorded before the crash is kept
+
+
+@pytest.mark.parametrize("executor", ["events", "single"])
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_each_node_process_ends_on_a_signal(ros_domain: int, executor: str, sig: signal.Signals) -> None:
+    """Every node process, signalled directly (not through ``run``), ends within 3 s with
+    status 0, on either executor (nodes/common.make_executor): the issue's caution that the
+    EventsExecutor's spin once ignored SIGTERM. The nodes are mid-spin: waiting for the
+    graph (the simulator) or for input (the others)."""
+    from wheelrail_monitor.paths import config_path
+    from wheelrail_monitor.run_cmd import NODE_MODULES
+
+    env = dict(os.environ, WHEELRAIL_EXECUTOR=executor)
+    procs = {n: subprocess.Popen([sys.executable, "-m", m, "--ros-args", "--params-file",
+                                  str(config_path("params.yaml"))], env=env, stdout=subprocess.DEVNULL,
+                                 stderr=subprocess.PIPE, text=True)
+             for n, m in NODE_MODULES.items()}
+    try:
+        time.sleep(4.0)  # imports, node construction, first spins
+        assert {n: p.poll() for n, p in procs.items()} == {n: None for n in procs}
+        for p in procs.values():
+            p.send_signal(sig)
+        t0 = time.monotonic()
+        codes = {n: p.wait(timeout=10) for n, p in procs.items()}
+        assert time.monotonic() - t0 < 3.0
+        errors = {n: p.stderr.read() for n, p in procs.items() if p.stderr is not None}
+        assert codes == {n: 0 for n in procs}, errors
+        assert not any("Traceback" in e for e in errors.values()), errors
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+                p.wait()

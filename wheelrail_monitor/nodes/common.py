@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import math
 import os
+import signal
 import sys
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, TypeVar
@@ -361,13 +363,29 @@ def run_node(factory: Callable[[], GraphNode], args: Sequence[str] | None = None
     ends when it sets ``finished`` (the simulator at the end of its scenario), on Ctrl-C or
     SIGTERM, or on an external shutdown.
     """
+    from rclpy.signals import SignalHandlerOptions
+
     confine_dds_env()
-    rclpy.init(args=list(sys.argv if args is None else args))
+    # Our own SIGINT/SIGTERM handling, not rclpy's: rclpy's handler shuts the context down at
+    # once, from the signal, so a callback that is running (or that the executor dispatches
+    # before it notices) publishes on an invalid context and the node dies with an RCLError
+    # traceback, exit 1 (seen on both executors). Ours sets a flag; the spin loop (0.1 s
+    # timeout) sees it and ends; then the node is destroyed and the context shut down in order.
+    # A second signal interrupts at once.
+    rclpy.init(args=list(sys.argv if args is None else args), signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        if stop.is_set():
+            raise KeyboardInterrupt
+        stop.set()
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     node: GraphNode | None = None
     code = 0
     try:
         node = factory()
-        code = spin_nodes([node], stop_when=lambda: node is not None and node.finished)
+        code = spin_nodes([node], stop_when=lambda: stop.is_set() or (node is not None and node.finished))
     except (KeyboardInterrupt, ExternalShutdownException):
         code = 0
     except WheelrailError as exc:
@@ -377,4 +395,6 @@ def run_node(factory: Callable[[], GraphNode], args: Sequence[str] | None = None
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return code
