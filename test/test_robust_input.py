@@ -43,7 +43,7 @@ from wheelrail_monitor.nodes.common import QOS, STALE, WARN, float_to_stamp  # n
 from wheelrail_monitor.params import load_params  # noqa: E402
 from wheelrail_monitor.paths import config_path  # noqa: E402
 from wheelrail_monitor.pipeline import run_lockstep  # noqa: E402
-from wheelrail_monitor.run_cmd import unmet_links  # noqa: E402
+from wheelrail_monitor.run_cmd import link_expectations, unmet_links  # noqa: E402
 from wheelrail_monitor.scenario import single_curve  # noqa: E402
 
 pytestmark = pytest.mark.graph
@@ -142,14 +142,7 @@ def test_bad_sensor_data_is_rejected_reported_and_recovered_from(estimators: Gra
                                         timeout=60.0)
         # Seen on the graph is not matched: wait until every endpoint pair is (as the nodes and
         # this test's publishers count them), or the first seconds of data may be lost.
-        expect = {"wheelrail_monitor: kalman_bank": {"matched publishers /wheelset/imu": 1,
-                                                     "matched publishers /vehicle/speed": 1,
-                                                     "matched subscriptions /estimator/residuals": 1},
-                  "wheelrail_monitor: residual_rms": {"matched publishers /estimator/residuals": 1,
-                                                      "matched subscriptions /estimator/residual_rms": 1},
-                  "wheelrail_monitor: adhesion": {"matched publishers /estimator/residual_rms": 1,
-                                                  "matched publishers /traction/torque": 1,
-                                                  "matched subscriptions /adhesion/estimate_stamped": 1}}
+        expect = link_expectations(replay=False, record=False)  # this test feeds what the sim would
         deadline = time.monotonic() + 30.0
         while (unmet_links(dict(links), expect) or min(p.get_subscription_count() for p in (pub_imu, pub_v, pub_tq)) < 1):
             assert time.monotonic() < deadline, unmet_links(dict(links), expect)

@@ -630,15 +630,16 @@ def _connection_checks(plan: RunPlan) -> dict[str, tuple[int, int]]:
     return checks
 
 
-def link_expectations(plan: RunPlan) -> dict[str, dict[str, int]]:
+def link_expectations(*, replay: bool, record: bool) -> dict[str, dict[str, int]]:
     """The matched endpoints each estimation node must report before the scenario (or the
     replay) starts: diagnostic status name -> {value key: minimum count}.
 
     See :meth:`wheelrail_monitor.nodes.common.GraphNode.watch_links`. Each output must be
     matched with its reader downstream (and the recorder of ``--record``), each input with its
     publisher; in ``--replay`` the inputs come from the player, which checks its own matches.
+    ``record``: a recorder reads every output too.
     """
-    rec = 1 if plan.record_dir is not None else 0
+    rec = 1 if record else 0
     expect = {
         "wheelrail_monitor: kalman_bank": {"matched subscriptions /estimator/residuals": 1 + rec},
         "wheelrail_monitor: residual_rms": {"matched publishers /estimator/residuals": 1,
@@ -647,7 +648,7 @@ def link_expectations(plan: RunPlan) -> dict[str, dict[str, int]]:
                                         "matched subscriptions /adhesion/estimate": 1 + rec,
                                         "matched subscriptions /adhesion/estimate_stamped": 1 + rec},
     }
-    if plan.replay_bag is None:
+    if not replay:
         expect["wheelrail_monitor: kalman_bank"].update({"matched publishers /wheelset/imu": 1,
                                                          "matched publishers /vehicle/speed": 1})
         expect["wheelrail_monitor: adhesion"]["matched publishers /traction/torque"] = 1
@@ -731,17 +732,15 @@ def run_graph(plan: RunPlan, out: TextIO = sys.stdout) -> int:
         try:
             graph.start()
             graph.wait_until_connected(_connection_checks(plan), timeout=60.0)
-            # Counts alone can be met by someone else's subscriber (an echo, a recorder): the
-            # scenario starts only once kalman_bank itself reads the IMU and the speed, and
-            # fis_estimator the torque (without it, the first estimates are withheld).
-            live_inputs = ("/wheelset/imu", "/vehicle/speed", "/traction/torque")
-            for topic, readers in REPLAY_READERS.items():
-                if plan.replay_bag is not None or topic in live_inputs:
+            # Start only once every endpoint between the nodes is matched, as the nodes report it.
+            _wait_for_links(view, ex, link_expectations(replay=plan.replay_bag is not None,
+                                                        record=plan.record_dir is not None), timeout=30.0)
+            if player is not None:
+                # The player counts matched subscriptions, not whose: an echo could stand in for
+                # a reader of ours, so first make sure ours are on the graph.
+                for topic, readers in REPLAY_READERS.items():
                     for reader in readers:
                         _wait_for_reader(node, ex, topic, reader, timeout=30.0)
-            # ... and only once every endpoint between the nodes is matched, as the nodes report
-            _wait_for_links(view, ex, link_expectations(plan), timeout=30.0)
-            if player is not None:
                 player.start()
             else:
                 _start_sim(node, ex)

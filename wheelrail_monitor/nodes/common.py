@@ -176,7 +176,7 @@ class DrainingSubscription:
         self._sub = self._io.create_subscription(msg_type, topic, lambda _m: None, qos)
         self._callback = callback
         self.taken = 0
-        self.topic = self.topic_name = self._sub.topic_name
+        self.topic_name = self._sub.topic_name
         self._timer = (owner.create_timer(poll_period, self.drain, clock=steady_clock())
                        if poll_period is not None else None)
 
@@ -193,13 +193,9 @@ class DrainingSubscription:
         self.taken += n
         return n
 
-    def publisher_count(self) -> int:
-        """Publishers matched with this subscription."""
-        return int(self._sub.get_publisher_count())
-
     def get_publisher_count(self) -> int:
-        """As :meth:`rclpy.subscription.Subscription.get_publisher_count` (a link endpoint)."""
-        return self.publisher_count()
+        """Publishers matched with this subscription (as ``Subscription.get_publisher_count``)."""
+        return int(self._sub.get_publisher_count())
 
     def destroy(self) -> None:
         """Destroy the companion node."""

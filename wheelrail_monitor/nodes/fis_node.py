@@ -86,7 +86,7 @@ class FisEstimatorNode(GraphNode):
         # message arrives (it needs them) and every 50 ms; 20 wake-ups per second instead of 400.
         self._sub_torque = self.draining(WrenchStamped, "/traction/torque", QOS["control_stream"],
                                          self._on_torque, None)
-        self._stamped_topic = self._sub_torque.topic
+        self._stamped_topic = self._sub_torque.topic_name
         self._sub_torque_cmd = self.draining(Float64, "/traction/torque_cmd", QOS["control_stream"],
                                              self._on_torque_cmd, None)
         self.create_timer(0.05, self._drain_torques, clock=steady_clock())

@@ -186,7 +186,7 @@ class KalmanBankNode(GraphNode):
         new = {k: v - self._rejected_reported[k] for k, v in self.rejected.items() if v > self._rejected_reported[k]}
         self._rejected_reported.update(new)
         values: dict[str, Any] = {"accepted": self.accepted, "resets": self.resets, "speed": self.speed,
-                                  "imu_publishers": self.sub_imu.publisher_count()}
+                                  "imu_publishers": self.sub_imu.get_publisher_count()}
         values.update({f"rejected ({k})": v for k, v in self.rejected.items()})
         values.update(self.link_values())
         parts = []

@@ -245,7 +245,7 @@ class WheelsetSimNode(GraphNode):
         cfg = self.cfg
         ok = self._start_requested and self.pub_imu.get_subscription_count() >= cfg.wait_for_subscribers
         if cfg.wait_for_controller:
-            ok = ok and self.count_publishers(self.sub_torque.topic) > 0
+            ok = ok and self.count_publishers(self.sub_torque.topic_name) > 0
         if ok:
             return True
         if time.monotonic() - self._graph_since > cfg.graph_timeout:
@@ -342,7 +342,7 @@ class WheelsetSimNode(GraphNode):
         self.pub_speed.publish(self._speed)
         self._sent_at = time.monotonic()
         if await_reply and not self.controller_lost and (
-                self.count_publishers(self.sub_torque.topic) > 0 or self._stamped_controller()):
+                self.count_publishers(self.sub_torque.topic_name) > 0 or self._stamped_controller()):
             self._awaiting = True
             self._await_since = self._sent_at
 
