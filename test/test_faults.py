@@ -249,7 +249,7 @@ def test_a_killed_simulator_ends_the_run_with_status_1(tmp_path: Path, ros_domai
 @pytest.mark.parametrize("executor", ["events", "single"])
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_each_node_process_ends_on_a_signal(ros_domain: int, executor: str, sig: signal.Signals) -> None:
-    """Every node process, signalled directly (not through ``run``), ends within 3 s with
+    """Every node process, signalled directly (not through ``run``), ends within 5 s with
     status 0, on either executor (nodes/common.make_executor): the issue's caution that the
     EventsExecutor's spin once ignored SIGTERM. The nodes are mid-spin: waiting for the
     graph (the simulator) or for input (the others)."""
@@ -268,9 +268,11 @@ def test_each_node_process_ends_on_a_signal(ros_domain: int, executor: str, sig:
             p.send_signal(sig)
         t0 = time.monotonic()
         codes = {n: p.wait(timeout=10) for n, p in procs.items()}
-        assert time.monotonic() - t0 < 3.0
-        errors = {n: p.stderr.read() for n, p in procs.items() if p.stderr is not None}
+        took = time.monotonic() - t0
+        errors = {n: p.stderr.read()[-1500:] for n, p in procs.items() if p.stderr is not None}
         assert codes == {n: 0 for n in procs}, errors
+        # within the 5 s the supervisor gives SIGINT before it escalates (launch.Graph.stop)
+        assert took < 5.0, (took, errors)
         assert not any("Traceback" in e for e in errors.values()), errors
     finally:
         for p in procs.values():
