@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 
 from wheelrail_monitor.errors import ConfigError
 from wheelrail_monitor.estimator.kalman import N_X, BankConfig, FilterDesign, KalmanBank
+from wheelrail_monitor.estimator.recursion import first_order
 from wheelrail_monitor.plant.creep import curve_from_peak
 from wheelrail_monitor.plant.imu import ImuModel
 from wheelrail_monitor.plant.wheelset import creep_coefficients
@@ -206,15 +207,12 @@ class EarlyWarning:
 def running_mean(x: NDArray[np.float64], n: int) -> NDArray[np.float64]:
     """``m_k = m_{k-1} + (x_k - m_{k-1}) / min(k, n)`` (k from 1): the mean of the samples so far,
     then an exponential mean of ``n`` samples; what :class:`EarlyWarning` subtracts."""
-    from scipy.signal import lfilter
-
     out = np.empty(len(x))
     k = min(n, len(x))
     out[:k] = np.cumsum(x[:k]) / np.arange(1, k + 1)
     if len(x) > k:
         c = 1.0 / n
-        rest, _ = lfilter([c], [1.0, -(1.0 - c)], x[k:], zi=[(1.0 - c) * out[k - 1]])
-        out[k:] = rest
+        out[k:] = first_order(1.0 - c, c * x[k:], float(out[k - 1]))
     return out
 
 

@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import solve_discrete_are
 
+from wheelrail_monitor.estimator.recursion import first_order
 from wheelrail_monitor.plant.creep import CreepCurve, builtin_curves
 from wheelrail_monitor.plant.imu import ImuModel
 from wheelrail_monitor.plant.track import LOW_INTERFERENCE, TrackSpectrum, discretise
@@ -266,13 +267,13 @@ class KalmanBank:
         with ``M = (I - K C) Phi``. Within a run of samples in one gain-schedule cell it is
         linear time-invariant, so it is run in modal form: with ``M = V diag(lam) V^-1`` each
         mode obeys the scalar recursion ``y_k = lam y_{k-1} + w_k``, run by
-        ``scipy.signal.lfilter`` in compiled code; the predicted measurements are
+        :func:`~wheelrail_monitor.estimator.recursion.first_order` in compiled code (LAPACK's
+        banded triangular solve, what ``scipy.signal.lfilter`` computes without its 0.3-1 s
+        import); the predicted measurements are
         ``C Phi x_{k-1} = (C Phi V) y_{k-1}``. Agrees with the per-sample :meth:`update` to
         round-off (relative 1e-14 measured); a cell whose eigenvectors are ill-conditioned
         (never seen) falls back to the plain loop.
         """
-        from scipy.signal import lfilter  # lazy: 0.35-1 s of imports that the nodes and run never need
-
         z = np.column_stack([np.asarray(yaw_rate, float), np.asarray(lat_acc, float)])
         n_s = len(z)
         v = np.broadcast_to(np.asarray(speed, float), (n_s,))
@@ -296,7 +297,7 @@ class KalmanBank:
             Y = np.empty((b - a + 1, len(lam)), complex)
             Y[0] = Vi @ x
             for i in range(len(lam)):
-                Y[1:, i] = lfilter([1.0], [1.0, -lam[i]], W[:, i], zi=[lam[i] * Y[0, i]])[0]
+                Y[1:, i] = first_order(complex(lam[i]), W[:, i], complex(Y[0, i]))
             x = (V @ Y[-1]).real
             zp = (Y[:-1] @ (g.CPhi @ V).T).real.reshape(b - a, self.n, N_Z)
             E = (z[a:b, None, :] - zp) * g.inv_sd
