@@ -4,6 +4,12 @@ Polach's model (O. Polach, Wear 258 (2005) 992-1000) evaluated at a fixed slip v
 ``w = s * V_REF``, so a curve depends on creepage only; any peak from one number by blending
 Polach's wet and dry parameter sets and solving ``mu0``; combined slip ``s = hypot(sx, sy)``.
 The equations, the choices and the solved built-in curves: ``docs/model.md``, section 2.
+
+The curves the default configuration builds are not solved at run time: :func:`curve_from_peak`
+and :meth:`CreepCurve.creep_at_fraction` look their exact inputs up in :mod:`.creep_table`
+(the solver's own results, bit for bit, so that ``analyze`` need not import scipy.optimize);
+any other input is solved. Regenerate the table with
+``python -m wheelrail_monitor.devtools.creep_table > wheelrail_monitor/plant/creep_table.py``.
 """
 
 from __future__ import annotations
@@ -17,6 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from wheelrail_monitor.errors import ConfigError
+from wheelrail_monitor.plant import creep_table
 from wheelrail_monitor.yamlio import check_keys, get_float, require_mapping
 
 __all__ = [
@@ -96,8 +103,8 @@ def _force_ratio(s: float, p: PolachParams, c_s: float) -> float:
 
 def _peak(p: PolachParams, c_s: float) -> tuple[float, float]:
     """(peak creepage, peak F/Q) of a parameter set, by a log grid then bounded refinement."""
-    # scipy.optimize is imported lazily here and below: 0.2-0.4 s of start-up that the processes
-    # importing this module without building a curve (the estimator nodes, analyze, the CLI) do not pay.
+    # scipy.optimize is imported lazily here and below: 0.14-0.4 s of start-up that the processes
+    # building only tabled curves (analyze, the estimator nodes, the CLI) do not pay.
     from scipy.optimize import minimize_scalar
 
     grid = np.logspace(-5, -0.7, 400)
@@ -184,10 +191,16 @@ class CreepCurve:
             raise ConfigError(f"fraction must be in (0, 1], got {fraction}")
         if fraction == 1.0:
             return self.peak_creep
-        target = fraction * self.peak_adhesion
-        from scipy.optimize import brentq  # lazy: start-up time (see _peak)
+        tabled = _tabled_fraction(self, fraction)
+        return _solve_fraction(self, fraction) if tabled is None else tabled
 
-        return float(brentq(lambda s: self.ratio(s) - target, 0.0, self.peak_creep, xtol=1e-12))
+
+def _solve_fraction(curve: CreepCurve, fraction: float) -> float:
+    """:meth:`CreepCurve.creep_at_fraction` by solving (Brent); ``0 < fraction < 1``."""
+    target = fraction * curve.peak_adhesion
+    from scipy.optimize import brentq  # lazy: start-up time (see _peak)
+
+    return float(brentq(lambda s: curve.ratio(s) - target, 0.0, curve.peak_creep, xtol=1e-12))
 
 
 def _blend(peak: float) -> PolachParams:
@@ -224,6 +237,11 @@ def curve_from_peak(name: str, peak_adhesion: float, *, c_s: float = C_S_DEFAULT
     ------
     ConfigError
         If the peak is out of range or not a finite number.
+
+    Notes
+    -----
+    A (peak, c_s) of :mod:`.creep_table` (the default configuration's curves) is looked up, with
+    the solver's own bits; any other is solved (scipy.optimize, imported then).
     """
     if (
         not isinstance(peak_adhesion, (int, float))
@@ -233,7 +251,15 @@ def curve_from_peak(name: str, peak_adhesion: float, *, c_s: float = C_S_DEFAULT
         raise ConfigError(f"curve '{name}': peak_adhesion must be a number, got {peak_adhesion!r}")
     if not PEAK_MIN <= peak_adhesion <= PEAK_MAX:
         raise ConfigError(f"curve '{name}': peak_adhesion = {peak_adhesion!r} is out of range [{PEAK_MIN}, {PEAK_MAX}]")
-    shape = _blend(float(peak_adhesion))
+    peak = float(peak_adhesion)
+    solved = _tabled(peak, c_s)
+    params, s_peak = _solve(peak, c_s) if solved is None else solved
+    return CreepCurve(name=name, peak_adhesion=peak, params=params, c_s=c_s, peak_creep=s_peak)
+
+
+def _solve(peak_adhesion: float, c_s: float) -> tuple[PolachParams, float]:
+    """(Polach parameters, peak creepage) of the curve of a peak by solving: blend, then Brent for mu0."""
+    shape = _blend(peak_adhesion)
     from scipy.optimize import brentq  # lazy: start-up time (see _peak)
 
     def peak_error(mu0: float) -> float:
@@ -242,7 +268,34 @@ def curve_from_peak(name: str, peak_adhesion: float, *, c_s: float = C_S_DEFAULT
     mu0 = float(brentq(peak_error, 0.2 * peak_adhesion, 5.0 * peak_adhesion, xtol=1e-12))
     params = PolachParams(mu0, shape.kA, shape.kS, shape.A, shape.B)
     s_peak, _ = _peak(params, c_s)
-    return CreepCurve(name=name, peak_adhesion=float(peak_adhesion), params=params, c_s=c_s, peak_creep=s_peak)
+    return params, s_peak
+
+
+def _table_applies() -> bool:
+    """Whether :mod:`.creep_table` was solved with this module's model inputs (exact equality)."""
+    t = creep_table
+    return (
+        (V_REF, C_S_DEFAULT) == (t.V_REF, t.C_S_DEFAULT) and DRY == PolachParams(*t.DRY) and WET == PolachParams(*t.WET)
+    )
+
+
+def _tabled(peak_adhesion: float, c_s: float) -> tuple[PolachParams, float] | None:
+    """What :func:`_solve` returns for these exact inputs, from the table; None if not tabled."""
+    row = creep_table.CURVES.get((peak_adhesion, c_s))
+    if row is None or not _table_applies():
+        return None
+    mu0, kA, kS, A, B, s_peak = row
+    return PolachParams(mu0, kA, kS, A, B), s_peak
+
+
+def _tabled_fraction(curve: CreepCurve, fraction: float) -> float | None:
+    """What :func:`_solve_fraction` returns, from the table, if ``curve`` is a tabled curve; else None."""
+    key = (curve.peak_adhesion, curve.c_s)
+    s = creep_table.FRACTIONS.get((*key, fraction))
+    solved = _tabled(*key) if s is not None else None
+    if solved is None or solved != (curve.params, curve.peak_creep):
+        return None
+    return s
 
 
 _BUILTIN_CACHE: dict[str, CreepCurve] = {}
