@@ -392,11 +392,14 @@ def test_bad_input(fleet_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixtur
 
 
 def test_track_fast_path_matches_bag_reader(fleet_dir: Path) -> None:
-    from wheelrail_monitor.app.fleet.gnss import GNSS_FIX, _fix_bytes, read_track
+    from wheelrail_monitor.app.fleet.gnss import GNSS_FIX, TrackReading, read_track
     from wheelrail_monitor.bag import BagReader
+    from wheelrail_monitor.bag.columns import scan
 
     with BagReader(fleet_dir / "vehicle1" / "day1" / "run1") as r:
-        fast = _fix_bytes(r)
+        reading = TrackReading(r)
+        scan(r, [reading])  # the indexed path only (read_all would fall back quietly)
+        fast = reading.data
         slow = [m.data for m in r.messages([GNSS_FIX])]
         track = read_track(r)
     assert len(fast) == 200 and fast == slow  # 10 Hz over 20 s

@@ -10,19 +10,22 @@ other file goes through :class:`~wheelrail_monitor.bag.BagReader` and rclpy dese
 from __future__ import annotations
 
 import operator
+import os
+import threading
 import zlib
-from collections.abc import Callable, Mapping, Sequence
+from collections import deque
+from collections.abc import Callable, Collection, Mapping, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from io import BytesIO
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import lz4.frame  # type: ignore[import-untyped]  # lz4 ships no type information
 import numpy as np
 import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
-from mcap.reader import SeekingReader
 from mcap.records import Chunk
 from numpy.typing import NDArray
 
@@ -45,6 +48,15 @@ __all__ = [
     "NotColumnar",
     "chunk_records",
     "message_offsets",
+    "Slots",
+    "Batch",
+    "Consumer",
+    "Reading",
+    "scan",
+    "read_all",
+    "ColumnReading",
+    "KEY_CHUNK_SHIFT",
+    "KEY_FILE_SHIFT",
 ]
 
 I64 = NDArray[np.int64]
@@ -205,7 +217,18 @@ def _cdr_columns(
     return stamp, [_gather(buf, body + off, _F8) for off in offsets]
 
 
-_ZSTD = zstandard.ZstdDecompressor()
+#: One zstd decompression context per thread (mcap makes one per chunk; a context must not be
+#: used by two threads at once).
+_LOCAL = threading.local()
+
+
+def _zstd() -> zstandard.ZstdDecompressor:
+    d: zstandard.ZstdDecompressor | None = getattr(_LOCAL, "zstd", None)
+    if d is None:
+        d = _LOCAL.zstd = zstandard.ZstdDecompressor()
+    return d
+
+
 #: Decompressed chunk records gathered at once by the fast path [bytes].
 BATCH_BYTES = 16 << 20
 
@@ -218,8 +241,8 @@ def chunk_records(raw: bytes) -> bytes:
     stream.read8()  # the record's length
     chunk = Chunk.read(stream)
     try:
-        if chunk.compression == "zstd":  # one decompression context for every chunk (mcap makes one each)
-            data = _ZSTD.decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+        if chunk.compression == "zstd":
+            data = _zstd().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
         elif chunk.compression == "lz4":
             data = bytes(lz4.frame.decompress(chunk.data))
         elif chunk.compression in ("", "none"):
@@ -247,79 +270,182 @@ def message_offsets(raw: bytes, at: int) -> I64:
     return np.sort(entries["offset"].astype(np.int64))
 
 
-def _read_fast(
-    path: Path, wanted: Mapping[str, tuple[CdrLayout, list[int]]], progress: Progress
-) -> dict[str, list[_Part]]:
-    """Per topic, per chunk: (log_ns, stamp_ns, values, position in the file) from one MCAP file.
+@dataclass(frozen=True)
+class Slots:
+    """One topic's messages in a :class:`Batch`: their Message record fields and where their
+    CDR bytes are.
 
-    Raises :class:`NotColumnar` when the file has no chunk or message indexes or is not plain CDR.
+    Attributes
+    ----------
+    log_ns, publish_ns : ndarray of int64 (n,)
+        Log and publish times [ns].
+    data, size : ndarray of int64 (n,)
+        Byte position of each message's serialised data in :attr:`Batch.buf`, and its length.
+    key : ndarray of int64 (n,)
+        Position in the bag: ``file << 56 | chunk << 30 | byte in the chunk's records`` (the
+        order the recorder wrote them in; unique, comparable across topics).
     """
-    out: dict[str, list[_Part]] = {t: [] for t in wanted}
-    with open(path, "rb") as fh:
-        summary = SeekingReader(fh).get_summary()
-        if summary is None or not summary.chunk_indexes:
-            raise NotColumnar("no chunk index")
-        chan = {cid: ch.topic for cid, ch in summary.channels.items() if ch.topic in wanted}
-        if any(summary.channels[c].message_encoding != "cdr" for c in chan):
-            raise NotColumnar("not cdr")
-        chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
-        # Chunks are gathered in batches of about BATCH_BYTES of records: one set of numpy
-        # gathers per topic and batch instead of per chunk (a bag has a chunk per second).
-        bufs: list[bytes] = []
-        base = 0
-        found: dict[str, list[tuple[I64, I64]]] = {t: [] for t in wanted}  # (offset in batch, key)
 
-        def flush() -> None:
-            nonlocal bufs, base
-            if not bufs:
-                return
-            buf = np.frombuffer(b"".join(bufs), np.uint8)
-            for topic, got in found.items():
-                if not got:
-                    continue
-                offs = np.concatenate([g[0] for g in got])
-                keys = np.concatenate([g[1] for g in got])
-                if np.any(buf[offs] != _MESSAGE):
-                    raise NotColumnar("message index does not point at messages")
-                content = offs + RECORD_PREFIX.itemsize
-                length = _gather_field(buf, offs, RECORD_PREFIX, "length").astype(np.int64)
-                log_ns = _gather_field(buf, content, MESSAGE, "log_time").astype(np.int64)
-                layout, offsets = wanted[topic]
-                stamp, vals = _cdr_columns(buf, content + MESSAGE.itemsize, length - MESSAGE.itemsize, layout, offsets)
-                out[topic].append((log_ns, stamp, vals, keys))
+    log_ns: I64
+    publish_ns: I64
+    data: I64
+    size: I64
+    key: I64
+
+
+@dataclass(frozen=True)
+class Batch:
+    """Decompressed records of consecutive chunks (about :data:`BATCH_BYTES`), and where the
+    scanned topics' messages are in them.
+
+    Attributes
+    ----------
+    buf : ndarray of uint8
+        The records, as bytes.
+    topics : dict of str to Slots
+        Per scanned topic with messages in the batch.
+    """
+
+    buf: NDArray[np.uint8]
+    topics: dict[str, Slots]
+
+
+class Consumer(Protocol):
+    """What :func:`scan` feeds: the topics it wants and a method taking each :class:`Batch`."""
+
+    @property
+    def topics(self) -> Collection[str]: ...
+
+    def consume(self, batch: Batch) -> None: ...
+
+
+#: Bits of a position key above the byte (chunk index) and above the chunk (file index).
+KEY_CHUNK_SHIFT, KEY_FILE_SHIFT = 30, 56
+#: Chunks read and decompressed ahead of the gathering, by this many threads (zstd, zlib's CRC
+#: and file reads release the GIL: on 2 cores the decompression overlaps the gathers).
+READ_AHEAD, READ_THREADS = 8, 2
+
+
+def _load_chunk(fd: int, cidx: Any, path: Path) -> tuple[bytes, bytes]:
+    """(chunk and message indexes as stored, decompressed records) of one chunk index entry."""
+    raw = os.pread(fd, cidx.chunk_length + cidx.message_index_length, cidx.chunk_start_offset)
+    try:
+        return raw, chunk_records(raw)
+    except BagError as exc:
+        raise BagError(
+            f"{path}: damaged chunk at byte {cidx.chunk_start_offset} ({exc}); "
+            "'wheelrail-monitor recover' rebuilds the bag from the good chunks"
+        ) from None
+
+
+def _slots(buf: NDArray[np.uint8], offs: I64, key: I64) -> Slots:
+    """The Message records at ``offs`` of ``buf``."""
+    if np.any(buf[offs] != _MESSAGE):
+        raise NotColumnar("message index does not point at messages")
+    content = offs + RECORD_PREFIX.itemsize
+    length = _gather_field(buf, offs, RECORD_PREFIX, "length").astype(np.int64)
+    return Slots(
+        log_ns=_gather_field(buf, content, MESSAGE, "log_time").astype(np.int64),
+        publish_ns=_gather_field(buf, content, MESSAGE, "publish_time").astype(np.int64),
+        data=content + MESSAGE.itemsize,
+        size=length - MESSAGE.itemsize,
+        key=key,
+    )
+
+
+def _scan_file(path: Path, summary: Any, file_index: int, consumers: Sequence[Consumer], progress: Progress) -> None:
+    """:func:`scan` over one MCAP file."""
+    if summary is None or not summary.chunk_indexes:
+        raise NotColumnar("no chunk index")
+    wanted = {t for c in consumers for t in c.topics}
+    chan = {cid: ch.topic for cid, ch in summary.channels.items() if ch.topic in wanted}
+    if any(summary.channels[c].message_encoding != "cdr" for c in chan):
+        raise NotColumnar("not cdr")
+    chunks = []
+    for cidx in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+        if cidx.uncompressed_size and not cidx.message_index_offsets:
+            raise NotColumnar("chunk without message indexes")
+        if any(c in chan for c in cidx.message_index_offsets):
+            chunks.append(cidx)
+    bufs: list[bytes] = []
+    base = 0
+    found: dict[str, list[tuple[I64, I64]]] = {t: [] for t in wanted}  # (offset in batch, key)
+    file_key = file_index << KEY_FILE_SHIFT
+
+    def flush() -> None:
+        nonlocal bufs, base
+        if not bufs:
+            return
+        buf = np.frombuffer(bufs[0] if len(bufs) == 1 else b"".join(bufs), np.uint8)
+        topics = {}
+        for topic, got in found.items():
+            if got:
+                topics[topic] = _slots(buf, np.concatenate([g[0] for g in got]), np.concatenate([g[1] for g in got]))
                 got.clear()
-            bufs, base = [], 0
+        batch = Batch(buf, topics)
+        for c in consumers:
+            if any(t in topics for t in c.topics):
+                c.consume(batch)
+        bufs, base = [], 0
 
-        for ci, cidx in enumerate(chunks):
-            progress(ci / len(chunks))
-            if cidx.uncompressed_size and not cidx.message_index_offsets:
-                raise NotColumnar("chunk without message indexes")
-            mine = [c for c in cidx.message_index_offsets if c in chan]
-            if not mine:
-                continue
-            fh.seek(cidx.chunk_start_offset)
-            raw = fh.read(cidx.chunk_length + cidx.message_index_length)  # the chunk and its indexes
-            try:
-                records = chunk_records(raw)
-            except BagError as exc:
-                raise BagError(
-                    f"{path}: damaged chunk at byte {cidx.chunk_start_offset} ({exc}); "
-                    "'wheelrail-monitor recover' rebuilds the bag from the good chunks"
-                ) from None
-            for cid in mine:
-                offs = message_offsets(raw, cidx.message_index_offsets[cid] - cidx.chunk_start_offset)
-                if len(offs) == 0:
-                    continue
-                if offs[-1] + RECORD_PREFIX.itemsize > len(records):
-                    raise NotColumnar("message index points beyond the chunk")
-                found[chan[cid]].append((base + offs, cidx.chunk_start_offset + offs))
-            bufs.append(records)
-            base += len(records)
-            if base >= BATCH_BYTES:
-                flush()
-        flush()
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        with ThreadPoolExecutor(READ_THREADS) as pool:
+            ahead: deque[Future[tuple[bytes, bytes]]] = deque()
+            nxt = 0
+            for ci, cidx in enumerate(chunks):
+                while nxt < len(chunks) and len(ahead) < READ_AHEAD:
+                    ahead.append(pool.submit(_load_chunk, fd, chunks[nxt], path))
+                    nxt += 1
+                if ci % 16 == 0:
+                    progress(ci / len(chunks))
+                try:
+                    raw, records = ahead.popleft().result()
+                except BaseException:
+                    for f in ahead:
+                        f.cancel()
+                    raise
+                for cid in cidx.message_index_offsets:
+                    if cid not in chan:
+                        continue
+                    offs = message_offsets(raw, cidx.message_index_offsets[cid] - cidx.chunk_start_offset)
+                    if len(offs) == 0:
+                        continue
+                    if offs[-1] + RECORD_PREFIX.itemsize + MESSAGE.itemsize > len(records):
+                        raise NotColumnar("message index points beyond the chunk")
+                    found[chan[cid]].append((base + offs, file_key + (ci << KEY_CHUNK_SHIFT) + offs))
+                bufs.append(records)
+                base += len(records)
+                if base >= BATCH_BYTES:
+                    flush()
+            flush()
+    finally:
+        os.close(fd)
     progress(1.0)
-    return out
+
+
+def scan(reader: BagReader, consumers: Sequence[Consumer], progress: Progress | None = None) -> None:
+    """One pass over the chunks of every file of a bag, feeding each consumer the batches that
+    hold its topics (in file and chunk order).
+
+    Only the chunks holding a wanted topic are read; they are read and decompressed ahead in
+    threads (:data:`READ_AHEAD`, :data:`READ_THREADS`) and their records gathered in batches
+    of about :data:`BATCH_BYTES` (one set of numpy operations per batch, not per chunk).
+
+    Raises
+    ------
+    NotColumnar
+        A file without chunk or message indexes, a truncated one, or a wanted topic not CDR:
+        the consumers may have been fed part of the bag; the caller starts again another way.
+    BagError
+        A damaged chunk (the message names the file and the byte).
+    """
+    prog = progress or (lambda _x: None)
+    if not reader.complete:
+        raise NotColumnar("truncated file")
+    n = len(reader.files)
+    for i, f in enumerate(reader.files):
+        _scan_file(f, reader.summary(i), i, consumers, _file_progress(prog, i, n))
 
 
 def _read_generic(
@@ -378,8 +504,88 @@ def _file_progress(progress: Progress, i: int, n: int) -> Progress:
     return lambda x: progress((i + x) / n)
 
 
-#: Bits of the position key left to the position within one file (the file's index above them).
-_FILE_SHIFT = 48
+class Reading(Consumer, Protocol):
+    """A :class:`Consumer` that can also read its topics without the indexes (:func:`read_all`)."""
+
+    def read_generic(self, reader: BagReader, progress: Progress) -> None:
+        """Forget what was consumed and read the topics through :meth:`BagReader.messages`."""
+        ...
+
+
+def read_all(
+    reader: BagReader, readings: Sequence[Reading], progress: Progress | None = None, *, fast: bool = True
+) -> None:
+    """Fill every reading from one pass over the bag (:func:`scan`), or, where the files do not
+    allow it (``fast=False`` too), each through its generic path.
+
+    Raises
+    ------
+    BagError
+        A corrupt file, or a message that cannot be deserialised; the message names the bag.
+    """
+    prog = progress or (lambda _x: None)
+    if fast:
+        try:
+            scan(reader, readings, prog)
+            return
+        except NotColumnar:
+            pass
+        except BagError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - struct, zstd, lz4, index errors on a corrupt file
+            text = (str(exc).strip().splitlines() or [""])[0]
+            raise BagError(f"{reader.path}: corrupt MCAP file ({type(exc).__name__}: {text})") from None
+    for i, r in enumerate(readings):
+        r.read_generic(reader, _file_progress(prog, i, len(readings)))
+
+
+class ColumnReading:
+    """Float64 fields (and header stamps) of some topics: a :class:`Reading` for
+    :func:`read_all`; :func:`read_columns` alone.
+
+    Parameters
+    ----------
+    reader : BagReader
+        The bag (for the topics' types).
+    wanted : mapping of str to sequence of str
+        Topic -> dotted names of float64 fields (``{"/wheelset/imu": ["angular_velocity.z"]}``).
+        Every topic must be in the bag, of a type in :data:`LAYOUTS`.
+
+    Raises
+    ------
+    ValueError
+        A topic of a type without a layout, or a field not in it.
+    """
+
+    def __init__(self, reader: BagReader, wanted: Mapping[str, Sequence[str]]) -> None:
+        self.wanted = {t: list(f) for t, f in wanted.items()}
+        self.types = {t: reader.topics[t].type for t in wanted}
+        for t, ty in self.types.items():
+            if ty not in LAYOUTS:
+                raise ValueError(f"{t}: no CDR layout for {ty}")
+        self.plan = {
+            t: (LAYOUTS[ty], [field_offset(LAYOUTS[ty].body, f) for f in self.wanted[t]])
+            for t, ty in self.types.items()
+        }
+        self.parts: dict[str, list[_Part]] = {t: [] for t in wanted}
+
+    @property
+    def topics(self) -> Collection[str]:
+        return self.plan.keys()
+
+    def consume(self, batch: Batch) -> None:
+        for topic, (layout, offsets) in self.plan.items():
+            sl = batch.topics.get(topic)
+            if sl is not None:
+                stamp, vals = _cdr_columns(batch.buf, sl.data, sl.size, layout, offsets)
+                self.parts[topic].append((sl.log_ns, stamp, vals, sl.key))
+
+    def read_generic(self, reader: BagReader, progress: Progress) -> None:
+        self.parts = _read_generic(reader, {t: (self.types[t], self.wanted[t]) for t in self.wanted}, progress)
+
+    def columns(self) -> dict[str, Columns]:
+        """Per wanted topic, its messages in the order :meth:`BagReader.messages` yields them."""
+        return {t: _concat(self.parts[t], LAYOUTS[self.types[t]].stamped, len(self.wanted[t])) for t in self.wanted}
 
 
 def read_columns(
@@ -416,28 +622,6 @@ def read_columns(
     ValueError
         A topic of a type without a layout, or a field not in it.
     """
-    prog = progress or (lambda _x: None)
-    types = {t: reader.topics[t].type for t in wanted}
-    for t, ty in types.items():
-        if ty not in LAYOUTS:
-            raise ValueError(f"{t}: no CDR layout for {ty}")
-    plan = {t: (LAYOUTS[ty], [field_offset(LAYOUTS[ty].body, f) for f in wanted[t]]) for t, ty in types.items()}
-    parts: dict[str, list[_Part]] = {t: [] for t in wanted}
-    files = list(reader.files)
-    generic = not fast
-    if fast:
-        try:
-            for i, f in enumerate(files):
-                got = _read_fast(f, plan, _file_progress(prog, i, len(files)))
-                for t, p in got.items():
-                    parts[t].extend((a, b, c, d + (i << _FILE_SHIFT)) for a, b, c, d in p)
-        except NotColumnar:
-            generic = True
-        except BagError:
-            raise
-        except Exception as exc:  # noqa: BLE001 - struct, zstd, lz4, index errors on a corrupt file
-            text = (str(exc).strip().splitlines() or [""])[0]
-            raise BagError(f"{reader.path}: corrupt MCAP file ({type(exc).__name__}: {text})") from None
-    if generic:
-        parts = _read_generic(reader, {t: (types[t], wanted[t]) for t in wanted}, prog)
-    return {t: _concat(parts[t], LAYOUTS[types[t]].stamped, len(wanted[t])) for t in wanted}
+    reading = ColumnReading(reader, wanted)
+    read_all(reader, [reading], progress, fast=fast)
+    return reading.columns()

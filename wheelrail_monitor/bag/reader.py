@@ -182,12 +182,13 @@ class _File:
         self.start: int | None = None
         self.end: int | None = None
         self.profile = ""
+        self.summary: Any = None  # mcap's Summary of a complete file (None: none, or truncated)
         self._fh: IO[bytes] = open(path, "rb")
         try:
             if self.complete:
                 self._reader = SeekingReader(self._fh, validate_crcs=True)
                 self.profile = self._reader.get_header().profile
-                summary = self._reader.get_summary()
+                summary = self.summary = self._reader.get_summary()
                 if summary is not None:
                     for cid, ch in summary.channels.items():
                         sc = summary.schemas.get(ch.schema_id)
@@ -344,6 +345,7 @@ class BagReader:
         self.path, files, self.metadata = _resolve(Path(path))
         self.files = files
         self._files: list[_File] = []
+        self._topics: dict[str, TopicInfo] | None = None
         try:
             for f in files:
                 self._files.append(_File(f, tolerant=tolerant, bag=self.path))
@@ -353,6 +355,12 @@ class BagReader:
         self.complete = all(f.complete for f in self._files)
 
     # -- summary --------------------------------------------------------------------------
+    def summary(self, i: int) -> Any:
+        """The ``i``-th file's summary section (``mcap.records`` Summary: channels, chunk
+        indexes, statistics) as read when the bag was opened; None if the file has none or is
+        truncated. For readers of the records themselves (:func:`wheelrail_monitor.bag.columns.scan`)."""
+        return self._files[i].summary
+
     def channels(self) -> list[Channel]:
         """MCAP channels of all files (first occurrence of each topic)."""
         seen: dict[str, Channel] = {}
@@ -363,7 +371,13 @@ class BagReader:
 
     @property
     def topics(self) -> dict[str, TopicInfo]:
-        """Topic name -> :class:`TopicInfo` (type, count, QoS, type hash)."""
+        """Topic name -> :class:`TopicInfo` (type, count, QoS, type hash); read once (the QoS
+        profiles are YAML), a new dict each time."""
+        if self._topics is None:
+            self._topics = self._read_topics()
+        return dict(self._topics)
+
+    def _read_topics(self) -> dict[str, TopicInfo]:
         from wheelrail_monitor.bag import qos as _qos
 
         counts: dict[str, int] = {}

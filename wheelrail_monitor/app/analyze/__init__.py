@@ -20,7 +20,7 @@ from typing import IO, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from wheelrail_monitor.app.analyze.limit_inputs import read_limit_inputs
+from wheelrail_monitor.app.analyze.limit_inputs import LimitReading
 from wheelrail_monitor.app.analyze.limit_run import LimitRun, run_limit
 from wheelrail_monitor.app.analyze.load import (
     DEFAULT_SPEED,
@@ -247,8 +247,9 @@ def analyze(
         bar = Progress(show, pstream)
         worker = PlotWorker() if plot_process else None
         try:
-            a = load_bag_arrays(reader, output_rate=cfg.output_rate, progress=bar, fast=fast)
-            wheels, modes = read_limit_inputs(reader, fast=fast)
+            limit_reading = LimitReading(reader)
+            a = load_bag_arrays(reader, output_rate=cfg.output_rate, progress=bar, fast=fast, also=[limit_reading])
+            wheels, modes = limit_reading.result()
             c1 = time.perf_counter()
             timings["read"] = c1 - c0
             bar(0.0, "estimating")

@@ -4,46 +4,32 @@
 :mod:`wheelrail_monitor.bag.columns` reads fixed layouts; a ``sensor_msgs/JointState`` has
 strings and sequences before its velocities, so the fast path here walks its CDR layout per
 message with numpy (header, ``name`` strings, ``position``, then ``velocity``; a sequence of
-doubles is 8-aligned only when not empty) over the chunks that hold the two topics, through the
-same MCAP helpers; the few ``/traction/mode`` strings are sliced out one by one. A file the fast
+doubles is 8-aligned only when not empty) over the batches of chunk records that
+:func:`wheelrail_monitor.bag.columns.scan` reads (:class:`LimitReading`, in the same pass as the
+other inputs); the few ``/traction/mode`` strings are sliced out one by one. A file the fast
 path cannot read goes through :class:`~wheelrail_monitor.bag.BagReader` and rclpy (same
 numbers). ``docs/analyze.md`` ("The at-limit estimator").
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
-from functools import partial
-from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mcap.opcode import Opcode
-from mcap.reader import SeekingReader
 from numpy.typing import NDArray
 
 from wheelrail_monitor.bag import BagReader
-from wheelrail_monitor.bag.columns import (
-    CDR_LE,
-    ENCAPSULATION,
-    MESSAGE,
-    RECORD_PREFIX,
-    NotColumnar,
-    chunk_records,
-    message_offsets,
-)
+from wheelrail_monitor.bag.columns import CDR_LE, ENCAPSULATION, Batch, NotColumnar, read_all
 from wheelrail_monitor.errors import BagError
 from wheelrail_monitor.interface import JOINT_STATES, TORQUE, TRACTION_MODE
 
-__all__ = ["WheelSpeeds", "Modes", "read_limit_inputs"]
+__all__ = ["WheelSpeeds", "Modes", "LimitReading", "read_limit_inputs"]
 
 I64 = NDArray[np.int64]
 F64 = NDArray[np.float64]
 _RIGHT, _LEFT = b"wheel_right\x00", b"wheel_left\x00"
-_MESSAGE_OP = int(Opcode.MESSAGE)
-_LOG_AT = int(MESSAGE.fields["log_time"][1])  # type: ignore[index]  # a structured dtype
-_PUB_AT = int(MESSAGE.fields["publish_time"][1])  # type: ignore[index]
 
 
 @dataclass(frozen=True)
@@ -149,103 +135,91 @@ def _joint_columns(buf: NDArray[np.uint8], data: I64, size: I64) -> tuple[I64, F
 
 
 _Part = tuple[I64, I64, F64, F64, I64]
-#: A position key: the file's index, the chunk's index in it, the byte in its decompressed records.
-_FILE_SHIFT, _CHUNK_SHIFT = 56, 30
 
 
-#: Decompressed chunk records walked at once [bytes] (one set of numpy calls per batch, not per chunk).
-BATCH_BYTES = 16 << 20
+class LimitReading:
+    """The wheel speeds and controller states of a bag: a :class:`~wheelrail_monitor.bag.columns.Reading`
+    for :func:`~wheelrail_monitor.bag.columns.read_all` (one pass with the other inputs).
 
+    Parameters
+    ----------
+    reader : BagReader
+        The bag (which of the topics it has, of the right types).
+    """
 
-def _read_fast(path: Path, progress: Callable[[float], None], file_key: int) -> tuple[list[_Part], Modes]:
-    joints: list[_Part] = []
-    mode_log: list[int] = []
-    mode_text: list[str] = []
-    mode_key: list[int] = []
-    mode_pub: list[int] = []
-    tq: list[tuple[I64, I64, I64]] = []  # (publish time, stamp, key) of the torques
-    bufs: list[bytes] = []
-    base = 0
-    found: dict[str, list[tuple[I64, I64]]] = {JOINT_STATES: [], TRACTION_MODE: [], TORQUE: []}  # (offset, key)
+    def __init__(self, reader: BagReader) -> None:
+        topics = reader.topics
+        self.have_js = JOINT_STATES in topics and topics[JOINT_STATES].type == "sensor_msgs/msg/JointState"
+        self.have_mode = TRACTION_MODE in topics and topics[TRACTION_MODE].type == "std_msgs/msg/String"
+        want = [JOINT_STATES] if self.have_js else []
+        if self.have_mode:
+            want += [TRACTION_MODE] + ([TORQUE] if TORQUE in topics else [])
+        self._topics = tuple(want)
+        self._clear()
 
-    def flush() -> None:
-        nonlocal bufs, base
-        if not bufs:
-            return
-        records = b"".join(bufs)
-        buf = np.frombuffer(records, np.uint8)
-        for topic, got in found.items():
-            if not got:
+    def _clear(self) -> None:
+        self.joints: list[_Part] = []
+        self.mode_log: list[int] = []
+        self.mode_text: list[str] = []
+        self.mode_key: list[int] = []
+        self.mode_pub: list[int] = []
+        self.tq: list[tuple[I64, I64, I64]] = []  # (publish time, stamp, key) of the torques
+
+    @property
+    def topics(self) -> Collection[str]:
+        return self._topics
+
+    def consume(self, batch: Batch) -> None:
+        buf = batch.buf
+        for topic in self._topics:
+            sl = batch.topics.get(topic)
+            if sl is None:
                 continue
-            offs = np.concatenate([g[0] for g in got])
-            key = np.concatenate([g[1] for g in got])
-            got.clear()
-            if np.any(buf[offs] != _MESSAGE_OP):
-                raise NotColumnar("message index does not point at messages")
-            u8 = np.ndarray(shape=(len(buf) - 7,), dtype="<u8", buffer=buf, strides=(1,))
-            length = u8[offs + 1].astype(np.int64)
-            content = offs + RECORD_PREFIX.itemsize
-            log = u8[content + _LOG_AT].astype(np.int64)
-            pub = u8[content + _PUB_AT].astype(np.int64)
-            data = content + MESSAGE.itemsize
-            size = length - MESSAGE.itemsize
             if topic == TORQUE:
-                if np.any(size < ENCAPSULATION.itemsize + 8):
+                if np.any(sl.size < ENCAPSULATION.itemsize + 8):
                     raise NotColumnar("WrenchStamped shorter than its stamp")
-                o = data + ENCAPSULATION.itemsize
+                o = sl.data + ENCAPSULATION.itemsize
                 sec = np.ndarray(shape=(len(buf) - 3,), dtype="<i4", buffer=buf, strides=(1,))[o].astype(np.int64)
-                tq.append((pub, sec * 1_000_000_000 + _u32(buf, o + 4), key))
+                self.tq.append((sl.publish_ns, sec * 1_000_000_000 + _u32(buf, o + 4), sl.key))
             elif topic == JOINT_STATES:
-                stamp, right, left = _joint_columns(buf, data, size)
-                joints.append((log, stamp, right, left, key))
+                stamp, right, left = _joint_columns(buf, sl.data, sl.size)
+                self.joints.append((sl.log_ns, stamp, right, left, sl.key))
             else:
-                for d, n, lt, k in zip(data.tolist(), size.tolist(), log.tolist(), key.tolist(), strict=True):
-                    mode_log.append(int(lt))
-                    mode_text.append(_cdr_string(records[d : d + n]))
-                    mode_key.append(int(k))
-                mode_pub.extend(pub.tolist())
-        bufs, base = [], 0
+                for d, n in zip(sl.data.tolist(), sl.size.tolist(), strict=True):
+                    self.mode_text.append(_cdr_string(buf[d : d + n].tobytes()))
+                self.mode_log.extend(sl.log_ns.tolist())
+                self.mode_key.extend(sl.key.tolist())
+                self.mode_pub.extend(sl.publish_ns.tolist())
 
-    with open(path, "rb") as fh:
-        summary = SeekingReader(fh).get_summary()
-        if summary is None or not summary.chunk_indexes:
-            raise NotColumnar("no chunk index")
-        chan = {cid: ch.topic for cid, ch in summary.channels.items() if ch.topic in found}
-        if any(summary.channels[c].message_encoding != "cdr" for c in chan):
-            raise NotColumnar("not cdr")
-        chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
-        for ci, cidx in enumerate(chunks):
-            if ci % 64 == 0:
-                progress(ci / len(chunks))
-            if cidx.uncompressed_size and not cidx.message_index_offsets:
-                raise NotColumnar("chunk without message indexes")
-            mine = [c for c in cidx.message_index_offsets if c in chan]
-            if not mine:
-                continue
-            fh.seek(cidx.chunk_start_offset)
-            raw = fh.read(cidx.chunk_length + cidx.message_index_length)
-            try:
-                records = chunk_records(raw)
-            except BagError as exc:
-                raise BagError(f"{path}: damaged chunk at byte {cidx.chunk_start_offset} ({exc})") from None
-            for cid in mine:
-                offs = message_offsets(raw, cidx.message_index_offsets[cid] - cidx.chunk_start_offset)
-                if len(offs) == 0:
-                    continue
-                if offs[-1] + RECORD_PREFIX.itemsize + MESSAGE.itemsize > len(records):
-                    raise NotColumnar("message index points beyond the chunk")
-                # the key: file, chunk, byte in its records (the order the recorder wrote them in)
-                found[chan[cid]].append((base + offs, file_key + (ci << _CHUNK_SHIFT) + offs))
-            bufs.append(records)
-            base += len(records)
-            if base >= BATCH_BYTES:
-                flush()
-        flush()
-    progress(1.0)
-    cat = [np.concatenate([x[i] for x in tq]) if tq else np.zeros(0, np.int64) for i in range(3)]
-    return joints, Modes(
-        np.array(mode_log, np.int64), mode_text, np.array(mode_key, np.int64), np.array(mode_pub, np.int64), *cat
-    )
+    def read_generic(self, reader: BagReader, progress: Callable[[float], None]) -> None:
+        self._clear()
+        if self._topics:
+            self.joints, modes = _read_generic(reader)
+            self.mode_log, self.mode_text = modes.log_ns.tolist(), list(modes.text)
+            self.mode_key, self.mode_pub = modes.key.tolist(), modes.pub_ns.tolist()
+            self.tq = [(modes.torque_pub_ns, modes.torque_stamp_ns, modes.torque_key)]
+        progress(1.0)
+
+    def result(self) -> tuple[WheelSpeeds | None, Modes | None]:
+        """(wheel speeds, controller states), None for a topic the bag does not have."""
+        wheels = None
+        if self.have_js and self.joints:
+            cols = [np.concatenate([p[k] for p in self.joints]) for k in range(5)]
+            o = np.argsort(cols[4], kind="stable")
+            wheels = WheelSpeeds(cols[0][o], cols[1][o], cols[2][o], cols[3][o], cols[4][o])
+        modes = None
+        if self.have_mode:
+            mk = np.array(self.mode_key, np.int64)
+            o = np.argsort(mk, kind="stable")
+            cat = [np.concatenate([x[i] for x in self.tq]) if self.tq else np.zeros(0, np.int64) for i in range(3)]
+            modes = Modes(
+                np.array(self.mode_log, np.int64)[o],
+                [self.mode_text[k] for k in o.tolist()],
+                mk[o],
+                np.array(self.mode_pub, np.int64)[o],
+                *cat,
+            )
+        return wheels, modes
 
 
 def _cdr_string(payload: bytes) -> str:
@@ -325,10 +299,6 @@ def _read_generic(reader: BagReader) -> tuple[list[_Part], Modes]:
     return [part], modes
 
 
-def _file_progress(progress: Callable[[float], None], i: int, n: int, x: float) -> None:
-    progress((i + x) / n)
-
-
 def read_limit_inputs(
     reader: BagReader, progress: Callable[[float], None] | None = None, *, fast: bool = True
 ) -> tuple[WheelSpeeds | None, Modes | None]:
@@ -343,46 +313,7 @@ def read_limit_inputs(
     fast : bool, keyword-only
         Walk the CDR bytes where the file allows it (False: rclpy deserialisation; same numbers).
     """
-    prog = progress or (lambda _x: None)
-    have_js = JOINT_STATES in reader.topics and reader.topics[JOINT_STATES].type == "sensor_msgs/msg/JointState"
-    have_mode = TRACTION_MODE in reader.topics and reader.topics[TRACTION_MODE].type == "std_msgs/msg/String"
-    if not (have_js or have_mode):
-        return None, None
-    parts: list[_Part] = []
-    mparts: list[Modes] = []
-    generic = not fast
-    if fast:
-        try:
-            for i, f in enumerate(reader.files):
-                j, m = _read_fast(f, partial(_file_progress, prog, i, len(reader.files)), i << _FILE_SHIFT)
-                parts += j
-                mparts.append(m)
-        except NotColumnar:
-            generic, parts, mparts = True, [], []
-    if generic:
-        parts, modes = _read_generic(reader)
-        mparts = [modes]
-    wheels = None
-    if have_js and parts:
-        cols = [np.concatenate([p[k] for p in parts]) for k in range(5)]
-        o = np.argsort(cols[4], kind="stable")
-        wheels = WheelSpeeds(cols[0][o], cols[1][o], cols[2][o], cols[3][o], cols[4][o])
-    modes_out = None
-    if have_mode:
-
-        def cat(name: str) -> I64:
-            return np.concatenate([getattr(m, name) for m in mparts]) if mparts else np.zeros(0, np.int64)
-
-        mk = cat("key")
-        texts = [x for m in mparts for x in m.text]
-        o = np.argsort(mk, kind="stable")
-        modes_out = Modes(
-            cat("log_ns")[o],
-            [texts[k] for k in o.tolist()],
-            mk[o],
-            cat("pub_ns")[o],
-            cat("torque_pub_ns"),
-            cat("torque_stamp_ns"),
-            cat("torque_key"),
-        )
-    return wheels, modes_out
+    reading = LimitReading(reader)
+    if reading.topics:
+        read_all(reader, [reading], progress, fast=fast)
+    return reading.result()

@@ -5,7 +5,7 @@ torque applied at each, the truth and the live estimate; the alignment rules are
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import cast
@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from wheelrail_monitor.bag import BagReader, TopicInfo
-from wheelrail_monitor.bag.columns import Columns, read_columns
+from wheelrail_monitor.bag.columns import ColumnReading, Columns, Reading, read_all
 from wheelrail_monitor.errors import BagError
 from wheelrail_monitor.estimator.align import nearest_value, value_at
 from wheelrail_monitor.interface import (
@@ -186,9 +186,13 @@ def check_types(path: Path, topics: dict[str, TopicInfo]) -> tuple[list[str], li
     return wanted, notes
 
 
-def _read(reader: BagReader, progress: Callable[[float], None], fast: bool) -> tuple[dict[str, Columns], list[str]]:
+def _read(
+    reader: BagReader, progress: Callable[[float], None], fast: bool, also: Sequence[Reading]
+) -> tuple[dict[str, Columns], list[str]]:
     wanted, notes = check_types(reader.path, reader.topics)
-    return read_columns(reader, {t: FIELDS[t] for t in wanted}, progress, fast=fast), notes
+    reading = ColumnReading(reader, {t: FIELDS[t] for t in wanted})
+    read_all(reader, [reading, *also], progress, fast=fast)
+    return reading.columns(), notes
 
 
 def _infer_rate(path: Path, stamp_ns: I64, output_rate: float) -> float:
@@ -391,6 +395,7 @@ def load_bag_arrays(
     output_rate: float = 20.0,
     progress: Callable[[float], None] | None = None,
     fast: bool = True,
+    also: Sequence[Reading] = (),
 ) -> BagArrays:
     """Read a bag's sensor, speed, torque, truth and live-estimate topics into arrays.
 
@@ -405,6 +410,9 @@ def load_bag_arrays(
     fast : bool, keyword-only
         Gather fields straight from the CDR bytes (False: BagReader + ``deserialize_message``,
         the reference path; both give the same arrays), see :mod:`wheelrail_monitor.bag.columns`.
+    also : sequence of Reading, keyword-only
+        More readings filled in the same pass over the bag (the at-limit estimator's inputs,
+        the fleet's positions: :func:`wheelrail_monitor.bag.columns.read_all`).
 
     Returns
     -------
@@ -420,11 +428,11 @@ def load_bag_arrays(
     prog = progress or (lambda _x: None)
     if isinstance(path, BagReader):
         bag = path.path
-        cols, notes = _read(path, prog, fast)
+        cols, notes = _read(path, prog, fast, also)
     else:
         with BagReader(path) as reader:
             bag = reader.path
-            cols, notes = _read(reader, prog, fast)
+            cols, notes = _read(reader, prog, fast, also)
     counts = {t: len(c.log_ns) for t, c in cols.items()}
     imu = _imu_samples(bag, cols[IMU], output_rate)
     if imu.reordered:

@@ -2,27 +2,26 @@
 
 The fixes are few (10 Hz), so each message's CDR bytes are decoded with :mod:`struct` (no
 rclpy): header (stamp, ``frame_id``), ``status.status`` (int8), ``status.service`` (uint16),
-then ``latitude``, ``longitude`` at the next 8-byte boundaries. In an indexed MCAP file only
-the chunks holding fixes are read, and in them only the fixes (through the chunks' message
-indexes, as :mod:`wheelrail_monitor.bag.columns` does); other files go through
+then ``latitude``, ``longitude`` at the next 8-byte boundaries. In an indexed MCAP file the
+fixes are sliced out of the chunk records that :func:`wheelrail_monitor.bag.columns.scan` reads
+(:class:`TrackReading`, in the same pass as the other inputs); other files go through
 :meth:`BagReader.messages`. See ``docs/analyze.md`` ("Fleet").
 """
 
 from __future__ import annotations
 
 import struct
-from pathlib import Path
+from collections.abc import Callable, Collection
 
 import numpy as np
-from mcap.reader import SeekingReader
 
 from wheelrail_monitor.app.fleet.events import Track
 from wheelrail_monitor.bag import BagReader
-from wheelrail_monitor.bag.columns import MESSAGE, RECORD_PREFIX, NotColumnar, chunk_records, message_offsets
+from wheelrail_monitor.bag.columns import Batch, read_all
 from wheelrail_monitor.errors import BagError
 from wheelrail_monitor.interface import GNSS_FIX, topic_type
 
-__all__ = ["GNSS_FIX", "GNSS_TYPE", "NO_FIX", "parse_navsatfix", "read_track"]
+__all__ = ["GNSS_FIX", "GNSS_TYPE", "NO_FIX", "parse_navsatfix", "TrackReading", "read_track"]
 
 #: The position topic's type (CONTRACT section 8).
 GNSS_TYPE = topic_type(GNSS_FIX)
@@ -56,51 +55,70 @@ def parse_navsatfix(data: bytes) -> tuple[int, int, float, float]:
     return sec * 1_000_000_000 + nsec, status, lat, lon
 
 
-def _indexed_fixes(path: Path) -> list[bytes] | None:
-    """The fixes' CDR bytes of one MCAP file through its chunk and message indexes (None: the
-    file has no such indexes, or the fixes are not CDR)."""
-    out: list[bytes] = []
-    with open(path, "rb") as fh:
-        summary = SeekingReader(fh).get_summary()
-        if summary is None or not summary.chunk_indexes:
+class TrackReading:
+    """The fixes of a bag: a :class:`~wheelrail_monitor.bag.columns.Reading` for
+    :func:`~wheelrail_monitor.bag.columns.read_all` (in the same pass as ``analyze``'s inputs).
+
+    Parameters
+    ----------
+    reader : BagReader
+        The bag.
+
+    Raises
+    ------
+    BagError
+        ``/gnss/fix`` has another type.
+    """
+
+    def __init__(self, reader: BagReader) -> None:
+        self.path = reader.path
+        info = reader.topics.get(GNSS_FIX)
+        if info is not None and info.type != GNSS_TYPE:
+            raise BagError(f"{reader.path}: {GNSS_FIX} has type {info.type}, expected {GNSS_TYPE}")
+        self.present = info is not None
+        self._topics = (GNSS_FIX,) if self.present else ()
+        self.data: list[bytes] = []
+
+    @property
+    def topics(self) -> Collection[str]:
+        return self._topics
+
+    def consume(self, batch: Batch) -> None:
+        sl = batch.topics.get(GNSS_FIX)
+        if sl is not None:
+            buf = batch.buf
+            self.data.extend(buf[d : d + n].tobytes() for d, n in zip(sl.data.tolist(), sl.size.tolist(), strict=True))
+
+    def read_generic(self, reader: BagReader, progress: Callable[[float], None]) -> None:
+        self.data = [m.data for m in reader.messages([GNSS_FIX])] if self.present else []
+        progress(1.0)
+
+    def result(self) -> Track | None:
+        """The valid fixes in stamp order (None if the bag has no ``/gnss/fix``).
+
+        Raises
+        ------
+        BagError
+            A message cannot be decoded.
+        """
+        if not self.present:
             return None
-        chans = {cid for cid, ch in summary.channels.items() if ch.topic == GNSS_FIX}
-        if any(summary.channels[c].message_encoding != "cdr" for c in chans):
-            return None
-        for cidx in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
-            if cidx.uncompressed_size and not cidx.message_index_offsets:
-                return None
-            mine = [c for c in cidx.message_index_offsets if c in chans]
-            if not mine:
-                continue
-            fh.seek(cidx.chunk_start_offset)
-            raw = fh.read(cidx.chunk_length + cidx.message_index_length)
+        rows: list[tuple[int, float, float]] = []
+        for data in self.data:
             try:
-                recs = chunk_records(raw)
-                for cid in mine:
-                    for off in message_offsets(raw, cidx.message_index_offsets[cid] - cidx.chunk_start_offset).tolist():
-                        (length,) = struct.unpack_from("<Q", recs, off + 1)
-                        start = off + RECORD_PREFIX.itemsize
-                        out.append(recs[start + MESSAGE.itemsize : start + length])
-            except NotColumnar:
-                return None
-            except BagError as exc:
-                raise BagError(f"{path}: chunk at {cidx.chunk_start_offset}: {exc}") from None
-    return out
-
-
-def _fix_bytes(reader: BagReader) -> list[bytes]:
-    """Every fix's CDR bytes, file by file, in the order of each file's index."""
-    out: list[bytes] = []
-    for f in reader.files if reader.complete else ():
-        fast = _indexed_fixes(f)
-        if fast is None:
-            break
-        out.extend(fast)
-    else:
-        if reader.complete:
-            return out
-    return [m.data for m in reader.messages([GNSS_FIX])]
+                stamp, status, lat, lon = parse_navsatfix(data)
+            except (ValueError, struct.error) as exc:
+                raise BagError(f"{self.path}: cannot decode a {GNSS_TYPE} message on {GNSS_FIX} ({exc})") from None
+            if status != NO_FIX and abs(lat) <= 90.0 and abs(lon) <= 180.0:  # NaN fails both
+                rows.append((stamp, lat, lon))
+        if not rows:
+            return Track(np.zeros(0), np.zeros(0), np.zeros(0))
+        arr = np.array(rows, dtype=np.float64)
+        stamp_ns = np.array([r[0] for r in rows], dtype=np.int64)
+        order = np.argsort(stamp_ns, kind="stable")
+        stamp_ns, arr = stamp_ns[order], arr[order]
+        keep = np.r_[True, np.diff(stamp_ns) != 0]
+        return Track(stamp_ns[keep].astype(np.float64) * 1e-9, arr[keep, 1], arr[keep, 2])
 
 
 def read_track(reader: BagReader) -> Track | None:
@@ -114,24 +132,7 @@ def read_track(reader: BagReader) -> Track | None:
     BagError
         The topic has another type, or a message cannot be decoded.
     """
-    info = reader.topics.get(GNSS_FIX)
-    if info is None:
-        return None
-    if info.type != GNSS_TYPE:
-        raise BagError(f"{reader.path}: {GNSS_FIX} has type {info.type}, expected {GNSS_TYPE}")
-    rows: list[tuple[int, float, float]] = []
-    for data in _fix_bytes(reader):
-        try:
-            stamp, status, lat, lon = parse_navsatfix(data)
-        except (ValueError, struct.error) as exc:
-            raise BagError(f"{reader.path}: cannot decode a {GNSS_TYPE} message on {GNSS_FIX} ({exc})") from None
-        if status != NO_FIX and abs(lat) <= 90.0 and abs(lon) <= 180.0:  # NaN fails both
-            rows.append((stamp, lat, lon))
-    if not rows:
-        return Track(np.zeros(0), np.zeros(0), np.zeros(0))
-    arr = np.array(rows, dtype=np.float64)
-    stamp_ns = np.array([r[0] for r in rows], dtype=np.int64)
-    order = np.argsort(stamp_ns, kind="stable")
-    stamp_ns, arr = stamp_ns[order], arr[order]
-    keep = np.r_[True, np.diff(stamp_ns) != 0]
-    return Track(stamp_ns[keep].astype(np.float64) * 1e-9, arr[keep, 1], arr[keep, 2])
+    reading = TrackReading(reader)
+    if reading.present:
+        read_all(reader, [reading])
+    return reading.result()

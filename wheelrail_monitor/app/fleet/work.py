@@ -16,10 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from wheelrail_monitor.app.analyze import GAP_RESET, estimate_runs, load_bag_arrays
-from wheelrail_monitor.app.analyze.limit_inputs import read_limit_inputs
+from wheelrail_monitor.app.analyze.limit_inputs import LimitReading
 from wheelrail_monitor.app.analyze.limit_run import run_limit
 from wheelrail_monitor.app.fleet.events import Event, Track, distance_along, find_events
-from wheelrail_monitor.app.fleet.gnss import read_track
+from wheelrail_monitor.app.fleet.gnss import TrackReading
 from wheelrail_monitor.bag import BagReader
 from wheelrail_monitor.errors import WheelrailError
 from wheelrail_monitor.estimator.pipeline import EstimatorConfig
@@ -133,10 +133,11 @@ def analyse_bag(bag: str, threshold: float) -> BagOutcome:
     cfg = EstimatorConfig()
     try:
         with BagReader(bag) as reader:
-            a = load_bag_arrays(reader, output_rate=cfg.output_rate)
+            limit_reading, track_reading = LimitReading(reader), TrackReading(reader)
+            a = load_bag_arrays(reader, output_rate=cfg.output_rate, also=[limit_reading, track_reading])
             res, _gaps = estimate_runs(a, config=cfg)
-            wheels, modes = read_limit_inputs(reader)
-            track = read_track(reader)
+            wheels, modes = limit_reading.result()
+            track = track_reading.result()
             lim = run_limit(a, wheels, modes, gap_reset=GAP_RESET, output_rate=cfg.output_rate)
     except Exception as exc:  # noqa: BLE001 - every failure is this bag's row, never the run's end
         return BagOutcome(
