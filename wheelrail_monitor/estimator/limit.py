@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from wheelrail_monitor.errors import ConfigError
+from wheelrail_monitor.estimator.recursion import first_order
 from wheelrail_monitor.plant.wheelset_params import WheelsetParams
 
 __all__ = [
@@ -559,7 +560,19 @@ def limit_batch(
     *,
     config: LimitConfig | None = None,
 ) -> LimitBatch:
-    """:class:`LimitEstimator` over whole arrays (the same numbers; ``analyze``).
+    """:class:`LimitEstimator` over whole arrays (the same outputs; ``analyze``).
+
+    Vectorised with numpy, without a Python loop over the samples: the used adhesion and the slip
+    per sample from shifted arrays; the zero-torque slip calibration as the runs of zero torque
+    (the samples whose slip is not finite left out, as the streaming estimator ignores them)
+    and its first-order recursion over the calibrating samples in compiled code
+    (:func:`~wheelrail_monitor.estimator.recursion.first_order`); the controller's state mapped
+    once per distinct string; the at-limit runs, their start times and the hold contents from
+    cumulative counts; the bound window and the 50 ms blocks of each output gathered as rows of a
+    matrix (one vectorised step per number of blocks); the reason chain of
+    :meth:`LimitEstimator._output` as masks in its order. :class:`LimitEstimator` is the
+    reference: the outputs are its outputs, to round-off (the bound window is summed pairwise, not
+    by :func:`math.fsum`; ``test/test_limit.py`` compares both over randomised inputs).
 
     Parameters
     ----------
@@ -572,18 +585,259 @@ def limit_batch(
         ``None``: none at all.
     axle_load : ndarray (N,) or None
         Measured axle load per sample (NaN where none) [N].
+
+    Returns
+    -------
+    LimitBatch
+        One row per ``decimation`` samples, as :class:`LimitEstimator` outputs them.
     """
-    est = LimitEstimator(params, rate, config=config)
+    ref = LimitEstimator(params, rate, config=config)  # validates; window lengths in samples
+    cfg, b = ref.config, ref.config.budget
+    n_est, n_bound, dec, block = ref.n_est, ref.n_bound, ref.decimation, ref._block
+    tt, tq, wr, wl, v = (np.asarray(a, dtype=np.float64).reshape(-1) for a in (t, torque, omega_R, omega_L, speed))
+    n = len(tt)
+    for name, a in (("torque", tq), ("omega_R", wr), ("omega_L", wl), ("speed", v)):
+        if len(a) != n:
+            raise ConfigError(f"limit_batch: {name} has {len(a)} samples, t has {n}")
+    if mode is not None and len(mode) != n:
+        raise ConfigError(f"limit_batch: mode has {len(mode)} entries, t has {n}")
+    loads = np.full(n, np.nan) if axle_load is None else np.asarray(axle_load, dtype=np.float64).reshape(-1)
+    if len(loads) != n:
+        raise ConfigError(f"limit_batch: axle_load has {len(loads)} samples, t has {n}")
+
+    # -- used adhesion per sample (push) ---------------------------------------------------
+    w = 0.5 * (wr + wl)
+    load_ok = np.isfinite(loads) & (loads > 0)
+    norm = 1.0 / (np.where(load_ok, loads, params.axle_load) * params.r0)
+    wdot = np.zeros(n)
+    if n > 1:
+        dt = tt[1:] - tt[:-1]
+        with np.errstate(all="ignore"):
+            np.divide(w[1:] - w[:-1], dt, out=wdot[1:], where=dt > 0)  # 0 where dt <= 0 (or NaN)
+    mu = (tq - ref._inertia * wdot) * norm  # the first sample: (T - 0) * norm = T * norm
+
+    # -- slip past its zero-torque value (_slip) -------------------------------------------
+    ko = np.arange(dec - 1, n, dec)  # the samples with an output
+    says, no_mode = _batch_says(mode, n)
+    secant = cfg.fallback == "secant" and bool(no_mode.any())
+    slip_now, slip_state, calibrated = _batch_slip(ref, tt, w, v, tq * norm, ko, secant)
+
+    # -- at the limit (_decide) ------------------------------------------------------------
+    if secant:
+        with np.errstate(invalid="ignore"):
+            s = slip_now * np.copysign(1.0, mu)
+            says |= no_mode & (s >= cfg.min_slip) & (np.abs(mu) <= cfg.secant_max * s)
+    idx = np.arange(n)
+    start = says.copy()
+    start[1:] &= ~says[:-1]
+    run0 = np.maximum.accumulate(np.where(start, idx, 0)) if n else idx  # start of the says-run
+    since = tt[run0]  # limit_since (meaningful where says)
+    with np.errstate(invalid="ignore"):
+        at = says & (tt - since >= cfg.settle_time)
+    n_at = np.cumsum(at, dtype=np.intp)  # at-samples up to and including k
+    held = np.minimum(n_at - (n_at[run0] - at[run0]), n_est)  # len(_hold) where says
+    at_idx = np.flatnonzero(at)
+
+    # -- outputs (_output) -----------------------------------------------------------------
+    m = len(ko)
+    to, vo, lm = tt[ko], v[ko], load_ok[ko]
+    with np.errstate(invalid="ignore"):
+        moving = np.isfinite(vo) & (vo >= cfg.min_speed)
+    used = _bound_means(mu, ko, n_bound, dec) + 0.0  # + 0.0: fsum gives +0.0 for -0.0 (its sign is read)
+    (lw0, lg0, lr0, lp0), (lw1, lg1, lr1, lp1) = b.log_bounds(False), b.log_bounds(True)
+    down = np.where(lm, math.exp(-(lw1 + lg1 + lr1)), math.exp(-(lw0 + lg0 + lr0)))
+    up = np.where(lm, math.exp(lw1 + lg1 + lr1 + lp1), math.exp(lw0 + lg0 + lr0 + lp0))
+    rel = np.where(
+        lm,
+        math.sqrt((lw1 * lw1 + lg1 * lg1 + lr1 * lr1 + lp1 * lp1) / 3.0),
+        math.sqrt((lw0 * lw0 + lg0 * lg0 + lr0 * lr0 + lp0 * lp0) / 3.0),
+    )
+    offset_term = b.torque_offset / (params.axle_load * params.r0)
+    x = np.abs(used) * down - 2.0 * b.noise - offset_term
+    with np.errstate(invalid="ignore"):
+        lower = np.where(moving, np.where(x > 0.0, x, 0.0), np.nan)  # max(0.0, x): 0 for NaN
+        slip_ok = slip_state * np.copysign(1.0, used) >= cfg.min_slip
+    code = np.select(
+        [
+            ~moving,
+            no_mode[ko] & (cfg.fallback == "withhold"),
+            ~says[ko],
+            ~at[ko] | ~(to - since[ko] >= cfg.hold_time),
+            cfg.use_slip & calibrated & ~slip_ok,
+        ],
+        [1, 2, 3, 4, 5],
+        default=-1,
+    )
+    est, spread, mean = _block_stats(mu, at_idx, n_at[ko], held[ko], code == -1, block)
+    with np.errstate(invalid="ignore"):
+        unsteady = cfg.use_steadiness & (spread > cfg.steadiness * mean + 0.005)
+        code = np.where(code != -1, code, np.where(~np.isfinite(spread), 6, np.where(unsteady, 7, 0)))
+    pub = code == 0
+    nan = np.full(m, np.nan)
+    e = np.where(pub, est, np.nan)
+    with np.errstate(invalid="ignore", over="ignore"):
+        sigma = np.sqrt((e * rel) ** 2 + b.noise**2 + offset_term**2 + (spread / 2.0) ** 2)
+        y = e * down - 2.0 * b.noise - offset_term
+        low = np.where(pub, np.where(y > 0.0, y, 0.0), np.nan)
+        high = e * up + 2.0 * b.noise + offset_term + spread
+    return LimitBatch(
+        t=to.copy(),
+        estimate=e,
+        sigma=np.where(pub, sigma, nan),
+        low=low,
+        high=np.where(pub, high, nan),
+        lower_bound=lower,
+        at_limit=pub,
+        used=used,
+        reason=np.asarray(_REASONS, dtype=object)[code].tolist(),
+    )
+
+
+#: The reasons of :meth:`LimitEstimator._output`, indexed by :func:`limit_batch`'s codes.
+_REASONS = (
+    "",
+    "below min_speed",
+    "no controller state",
+    "not at the limit",
+    "limit not held long enough",
+    "slip does not corroborate",
+    "no samples",
+    "used adhesion not steady",
+)
+
+
+class _ModeCodes(dict[str | None, int]):
+    """``controller_at_limit`` of each distinct mode once: 1 (says), 0 (does not), -1 (None)."""
+
+    def __missing__(self, key: str | None) -> int:
+        says = controller_at_limit(key)
+        code = -1 if says is None else int(says)
+        self[key] = code
+        return code
+
+
+def _batch_says(mode: Sequence[str | None] | None, n: int) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """Per sample: whether the controller says it holds the peak, and whether there is no mode."""
+    if mode is None:
+        return np.zeros(n, bool), np.ones(n, bool)
+    codes = np.fromiter(map(_ModeCodes().__getitem__, mode), np.int8, n)
+    return codes == 1, codes == -1
+
+
+def _batch_slip(
+    ref: LimitEstimator,
+    t: NDArray[np.float64],
+    w: NDArray[np.float64],
+    speed: NDArray[np.float64],
+    ratio: NDArray[np.float64],
+    ko: NDArray[np.intp],
+    per_sample: bool,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+    """:meth:`LimitEstimator._slip`: (its return value per sample, only with ``per_sample``, else
+    empty; ``self.slip`` and ``self.offset is not None`` after each sample of ``ko``).
+
+    A sample whose slip ``c`` is not finite changes nothing; among the others, a run of zero
+    torque starts the clock (``_zero_since``) on its first sample and calibrates on the later
+    ones ``calibration_delay`` after it. With ``a = 1 - g``, ``g = dt / (tau + dt)``, the offset
+    ``y_j = y_{j-1} + g (c_j - y_{j-1})`` of the j-th calibrating sample is ``c_j + e_j`` with
+    ``e_j = a e_{j-1} + a (c_{j-1} - c_j)`` (``e_0 = a (y_init - c_0)``): a first-order recursion
+    that keeps a constant ``c`` exact, as the streaming form does.
+    """
+    cfg = ref.config
     n = len(t)
-    modes: Sequence[str | None] = mode if mode is not None else [None] * n
-    loads = np.full(n, np.nan) if axle_load is None else np.asarray(axle_load, float)
-    rows: list[LimitOutput] = []
-    push = est.push
-    tt, tq, wr, wl, v = (np.asarray(a, float).tolist() for a in (t, torque, omega_R, omega_L, speed))
-    ld = loads.tolist()
-    for k in range(n):
-        lk = ld[k]
-        out = push(tt[k], tq[k], wr[k], wl[k], v[k], modes[k], None if lk != lk else lk)
-        if out is not None:
-            rows.append(out)
-    return collect(rows)
+    vv = np.maximum(speed, 1.0)  # NaN stays NaN, as max(NaN, 1.0)
+    with np.errstate(all="ignore"):
+        c = (ref.params.r0 * w - vv) / vv
+        finite = np.isfinite(c)
+        zero = finite & (np.abs(ratio) < cfg.zero_torque)
+    f = np.flatnonzero(finite)
+    zf = zero[f]
+    first = zf.copy()
+    first[1:] &= ~zf[:-1]
+    if zf.any():
+        pos = np.arange(len(f))
+        tf = t[f]
+        with np.errstate(invalid="ignore"):
+            late = tf - tf[np.maximum.accumulate(np.where(first, pos, 0))] >= cfg.calibration_delay
+        upd = f[zf & ~first & late]
+    else:
+        upd = f[:0]
+    init = n > 0 and bool(zero[0])  # the k == 0 offset: at rest on the first sample
+    c_init = float(c[0]) if init else math.nan
+    off_u = np.zeros(0)
+    if len(upd):
+        g = (1.0 / ref.rate) / (cfg.calibration_tau + 1.0 / ref.rate)
+        a = 1.0 - g
+        cu = c[upd]
+        drive = np.empty(len(upd))
+        drive[0] = a * ((c_init if init else cu[0]) - cu[0])
+        drive[1:] = a * (cu[:-1] - cu[1:])
+        off_u = cu + first_order(a, drive, 0.0)
+
+    def offset_at(k: NDArray[np.intp]) -> NDArray[np.float64]:
+        j = np.searchsorted(upd, k, side="right") - 1  # the last calibrating sample up to k
+        return np.where(j >= 0, off_u[np.maximum(j, 0)] if len(upd) else c_init, c_init)
+
+    now = np.zeros(0)
+    if per_sample:
+        now = np.where(finite, c - offset_at(np.arange(n)), np.nan)
+    last = f[np.maximum(np.searchsorted(f, ko, side="right") - 1, 0)] if len(f) else ko
+    state = np.where(ko >= (f[0] if len(f) else n), c[last] - offset_at(last), np.nan)
+    calibrated = ~np.isnan(offset_at(ko))
+    return now, state, calibrated
+
+
+def _bound_means(mu: NDArray[np.float64], ko: NDArray[np.intp], n_bound: int, dec: int) -> NDArray[np.float64]:
+    """Mean of the last ``n_bound`` (fewer at the start) ``mu`` up to each of ``ko``, the outputs
+    every ``dec`` samples."""
+    m = len(ko)
+    out = np.empty(m)
+    q = n_bound // dec
+    if n_bound % dec == 0 and m >= q:  # sums of q consecutive chunks of dec samples
+        chunks = mu[: m * dec].reshape(m, dec).sum(axis=1)
+        out[q - 1 :] = np.lib.stride_tricks.sliding_window_view(chunks, q).sum(axis=1) / n_bound
+        full = np.arange(m) >= q - 1
+    else:
+        full = ko + 1 >= n_bound
+        if full.any():
+            out[full] = mu[ko[full, None] + np.arange(1 - n_bound, 1)].sum(axis=1) / n_bound
+    for i in np.flatnonzero(~full).tolist():  # the first bound_window * output_rate outputs at most
+        k = int(ko[i])
+        out[i] = math.fsum(mu[: k + 1].tolist()) / (k + 1)
+    return out
+
+
+def _block_stats(
+    mu: NDArray[np.float64],
+    at_idx: NDArray[np.intp],
+    n_at: NDArray[np.intp],
+    held: NDArray[np.intp],
+    sel: NDArray[np.bool_],
+    block: int,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """:meth:`LimitEstimator._blocks` at the outputs ``sel``: (largest |block mean|, spread, mean
+    |block mean|); NaN elsewhere.
+
+    The hold of an output is the last ``held`` at-samples of its run, ending with the
+    ``n_at``-th at-sample; its blocks are aligned to the newest. One step per number of blocks
+    (and per hold length shorter than a block).
+    """
+    m = len(sel)
+    est, spread, mean = np.full(m, np.nan), np.full(m, np.nan), np.full(m, np.nan)
+    cand = np.flatnonzero(sel)
+    if not len(cand):
+        return est, spread, mean
+    h, end = held[cand], n_at[cand]
+    nb = h // block
+    length = np.where(nb >= 1, nb * block, h)
+    for L in np.unique(length).tolist():
+        g = cand[length == L]
+        ends = end[length == L]
+        x = mu[at_idx[ends[:, None] + np.arange(-L, 0)]]
+        k = L // block if L >= block else 1
+        blocks = np.abs(x.reshape(len(g), k, L // k).mean(axis=2))
+        hi = blocks.max(axis=1)
+        est[g] = hi
+        spread[g] = hi - blocks.min(axis=1)
+        mean[g] = blocks.mean(axis=1)
+    return est, spread, mean
