@@ -186,6 +186,28 @@ def _gather(buf: NDArray[np.uint8], pos: I64, dtype: np.dtype[Any]) -> NDArray[A
     return at_every_byte[pos]
 
 
+#: A Message record up to its data (record prefix, then the Message fields), and a stamped CDR
+#: message up to ``frame_id``'s characters (encapsulation, then the header): each gathered with one
+#: fancy index per message instead of one per field (a gather costs ~15-20 ns per element).
+_MESSAGE_RECORD = np.dtype(RECORD_PREFIX.descr + MESSAGE.descr)
+_CDR_HEAD = np.dtype(ENCAPSULATION.descr + HEADER.descr)
+
+
+def _gather_doubles(buf: NDArray[np.uint8], pos: I64, offsets: Sequence[int]) -> list[F64]:
+    """float64 values at ``pos + offset`` for each of ``offsets``: one gather of the span."""
+    lo = min(offsets)
+    span = np.dtype(
+        {
+            "names": [f"f{i}" for i in range(len(offsets))],
+            "formats": [_F8] * len(offsets),
+            "offsets": [o - lo for o in offsets],
+            "itemsize": max(offsets) - lo + _F8.itemsize,
+        }
+    )
+    got = _gather(buf, pos + lo, span)
+    return [np.ascontiguousarray(got[f"f{i}"], np.float64) for i in range(len(offsets))]
+
+
 def _gather_field(buf: NDArray[np.uint8], rec: I64, layout: np.dtype[Any], name: str) -> NDArray[Any]:
     """Field ``name`` of ``layout`` for structures starting at byte positions ``rec`` of ``buf``."""
     dt, at = layout.fields[name][:2]  # type: ignore[index]  # every layout here is structured
@@ -198,23 +220,26 @@ def _cdr_columns(
     """Stamps [ns] and fields (at body ``offsets``) of CDR messages of ``size`` bytes at ``data``."""
     if len(data) == 0:
         return (np.zeros(0, np.int64) if layout.stamped else None), [np.zeros(0) for _ in offsets]
-    if np.any(size < ENCAPSULATION.itemsize + _F8.itemsize) or np.any(
-        _gather_field(buf, data, ENCAPSULATION, "representation") != CDR_LE
-    ):
-        raise NotColumnar("not little-endian CDR")
+    if np.any(size < ENCAPSULATION.itemsize + _F8.itemsize):
+        raise NotColumnar("message shorter than a double")
     body = data + ENCAPSULATION.itemsize
     stamp = None
     if layout.stamped:
-        if np.any(size < ENCAPSULATION.itemsize + HEADER.itemsize):
+        if np.any(size < _CDR_HEAD.itemsize):
             raise NotColumnar("message shorter than its header")
-        sec = _gather_field(buf, body, HEADER, "sec").astype(np.int64)
-        nsec = _gather_field(buf, body, HEADER, "nanosec").astype(np.int64)
-        strlen = _gather_field(buf, body, HEADER, "frame_id_length").astype(np.int64)
+        head = _gather(buf, data, _CDR_HEAD)
+        rep = head["representation"]
+        sec, nsec = head["sec"].astype(np.int64), head["nanosec"].astype(np.int64)
+        strlen = head["frame_id_length"].astype(np.int64)
         body = body + ((HEADER.itemsize + strlen + _F8.alignment - 1) & -_F8.alignment)  # the next double
         stamp = sec * 1_000_000_000 + nsec
+    else:
+        rep = _gather_field(buf, data, ENCAPSULATION, "representation")
+    if np.any(rep != CDR_LE):
+        raise NotColumnar("not little-endian CDR")
     if np.any(body + layout.body.itemsize > data + size):
         raise NotColumnar("message shorter than its type")
-    return stamp, [_gather(buf, body + off, _F8) for off in offsets]
+    return stamp, _gather_doubles(buf, body, offsets)
 
 
 #: One zstd decompression context per thread (mcap makes one per chunk; a context must not be
@@ -340,15 +365,14 @@ def _load_chunk(fd: int, cidx: Any, path: Path) -> tuple[bytes, bytes]:
 
 def _slots(buf: NDArray[np.uint8], offs: I64, key: I64) -> Slots:
     """The Message records at ``offs`` of ``buf``."""
-    if np.any(buf[offs] != _MESSAGE):
+    rec = _gather(buf, offs, _MESSAGE_RECORD)
+    if np.any(rec["opcode"] != _MESSAGE):
         raise NotColumnar("message index does not point at messages")
-    content = offs + RECORD_PREFIX.itemsize
-    length = _gather_field(buf, offs, RECORD_PREFIX, "length").astype(np.int64)
     return Slots(
-        log_ns=_gather_field(buf, content, MESSAGE, "log_time").astype(np.int64),
-        publish_ns=_gather_field(buf, content, MESSAGE, "publish_time").astype(np.int64),
-        data=content + MESSAGE.itemsize,
-        size=length - MESSAGE.itemsize,
+        log_ns=rec["log_time"].astype(np.int64),
+        publish_ns=rec["publish_time"].astype(np.int64),
+        data=offs + _MESSAGE_RECORD.itemsize,
+        size=rec["length"].astype(np.int64) - MESSAGE.itemsize,
         key=key,
     )
 
