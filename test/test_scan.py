@@ -62,10 +62,11 @@ def _same_columns(a: dict[str, columns.Columns], b: dict[str, columns.Columns]) 
             assert np.array_equal(x, y, equal_nan=True), t
 
 
-def test_one_pass_equals_each_reading_alone_and_the_generic_path(bag: Path) -> None:
+@pytest.mark.parametrize("threads", [0, 2])
+def test_one_pass_equals_each_reading_alone_and_the_generic_path(bag: Path, threads: int) -> None:
     with BagReader(bag) as r:
         cols, lim, trk = ColumnReading(r, _wanted(r)), LimitReading(r), TrackReading(r)
-        read_all(r, [cols, lim, trk])
+        read_all(r, [cols, lim, trk], threads=threads)
         _same_columns(cols.columns(), read_columns(r, _wanted(r)))
         _same_columns(cols.columns(), read_columns(r, _wanted(r), fast=False))
         wheels, modes = lim.result()
@@ -99,11 +100,8 @@ def test_each_chunk_is_decompressed_once(bag: Path, monkeypatch: pytest.MonkeyPa
     assert n_chunks > 5 and len(calls) == n_chunks
 
 
-@pytest.mark.parametrize("threads", [1, 2])
-def test_damaged_chunk_is_named_and_no_thread_is_left(
-    bag: Path, tmp_path: Path, threads: int, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    monkeypatch.setattr(columns, "READ_THREADS", threads)
+@pytest.mark.parametrize("threads", [0, 1, 2])
+def test_damaged_chunk_is_named_and_no_thread_is_left(bag: Path, tmp_path: Path, threads: int) -> None:
     f = next(bag.glob("*.mcap"))
     data = bytearray(f.read_bytes())
     with BagReader(bag) as r:
@@ -116,7 +114,7 @@ def test_damaged_chunk_is_named_and_no_thread_is_left(
     (d / "bad_0.mcap").write_bytes(bytes(data))
     before = threading.active_count()
     with BagReader(d) as r, pytest.raises(BagError, match=f"damaged chunk at byte {bad.chunk_start_offset}"):
-        read_all(r, [ColumnReading(r, _wanted(r))])
+        read_all(r, [ColumnReading(r, _wanted(r))], threads=threads)
     assert threading.active_count() == before
 
 

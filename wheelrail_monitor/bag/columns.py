@@ -47,7 +47,6 @@ __all__ = [
     "read_columns",
     "NotColumnar",
     "chunk_records",
-    "message_offsets",
     "Slots",
     "Batch",
     "Consumer",
@@ -281,8 +280,9 @@ def chunk_records(raw: bytes) -> bytes:
     return data
 
 
-def message_offsets(raw: bytes, at: int) -> I64:
-    """Sorted offsets (in the chunk's records) of the messages of the MessageIndex record at ``at``."""
+def _index_offsets(raw: bytes, at: int) -> I64:
+    """Offsets (in the chunk's records) of the messages of the MessageIndex record at ``at``, in
+    the index's order (log time)."""
     prefix = np.frombuffer(raw, RECORD_PREFIX, count=1, offset=at)[0]
     if prefix["opcode"] != _MESSAGE_INDEX:
         raise NotColumnar("message index not found")
@@ -292,7 +292,7 @@ def message_offsets(raw: bytes, at: int) -> I64:
         // MESSAGE_INDEX_ENTRY.itemsize
     )
     entries = np.frombuffer(raw, MESSAGE_INDEX_ENTRY, count=n, offset=head + MESSAGE_INDEX.itemsize)
-    return np.sort(entries["offset"].astype(np.int64))
+    return entries["offset"].astype(np.int64)
 
 
 @dataclass(frozen=True)
@@ -377,7 +377,9 @@ def _slots(buf: NDArray[np.uint8], offs: I64, key: I64) -> Slots:
     )
 
 
-def _scan_file(path: Path, summary: Any, file_index: int, consumers: Sequence[Consumer], progress: Progress) -> None:
+def _scan_file(
+    path: Path, summary: Any, file_index: int, consumers: Sequence[Consumer], progress: Progress, threads: int
+) -> None:
     """:func:`scan` over one MCAP file."""
     if summary is None or not summary.chunk_indexes:
         raise NotColumnar("no chunk index")
@@ -404,7 +406,9 @@ def _scan_file(path: Path, summary: Any, file_index: int, consumers: Sequence[Co
         topics = {}
         for topic, got in found.items():
             if got:
-                topics[topic] = _slots(buf, np.concatenate([g[0] for g in got]), np.concatenate([g[1] for g in got]))
+                offs, keys = np.concatenate([g[0] for g in got]), np.concatenate([g[1] for g in got])
+                order = np.argsort(offs, kind="stable")  # file order (an index is in log-time order)
+                topics[topic] = _slots(buf, offs[order], keys[order])
                 got.clear()
         batch = Batch(buf, topics)
         for c in consumers:
@@ -414,17 +418,17 @@ def _scan_file(path: Path, summary: Any, file_index: int, consumers: Sequence[Co
 
     fd = os.open(path, os.O_RDONLY)
     try:
-        with ThreadPoolExecutor(READ_THREADS) as pool:
+        with ThreadPoolExecutor(max(1, threads)) as pool:
             ahead: deque[Future[tuple[bytes, bytes]]] = deque()
             nxt = 0
             for ci, cidx in enumerate(chunks):
-                while nxt < len(chunks) and len(ahead) < READ_AHEAD:
+                while threads and nxt < len(chunks) and len(ahead) < READ_AHEAD:
                     ahead.append(pool.submit(_load_chunk, fd, chunks[nxt], path))
                     nxt += 1
                 if ci % 16 == 0:
                     progress(ci / len(chunks))
                 try:
-                    raw, records = ahead.popleft().result()
+                    raw, records = ahead.popleft().result() if threads else _load_chunk(fd, cidx, path)
                 except BaseException:
                     for f in ahead:
                         f.cancel()
@@ -432,10 +436,10 @@ def _scan_file(path: Path, summary: Any, file_index: int, consumers: Sequence[Co
                 for cid in cidx.message_index_offsets:
                     if cid not in chan:
                         continue
-                    offs = message_offsets(raw, cidx.message_index_offsets[cid] - cidx.chunk_start_offset)
+                    offs = _index_offsets(raw, cidx.message_index_offsets[cid] - cidx.chunk_start_offset)
                     if len(offs) == 0:
                         continue
-                    if offs[-1] + RECORD_PREFIX.itemsize + MESSAGE.itemsize > len(records):
+                    if offs.max() + RECORD_PREFIX.itemsize + MESSAGE.itemsize > len(records):
                         raise NotColumnar("message index points beyond the chunk")
                     found[chan[cid]].append((base + offs, file_key + (ci << KEY_CHUNK_SHIFT) + offs))
                 bufs.append(records)
@@ -448,13 +452,16 @@ def _scan_file(path: Path, summary: Any, file_index: int, consumers: Sequence[Co
     progress(1.0)
 
 
-def scan(reader: BagReader, consumers: Sequence[Consumer], progress: Progress | None = None) -> None:
+def scan(
+    reader: BagReader, consumers: Sequence[Consumer], progress: Progress | None = None, *, threads: int = READ_THREADS
+) -> None:
     """One pass over the chunks of every file of a bag, feeding each consumer the batches that
     hold its topics (in file and chunk order).
 
     Only the chunks holding a wanted topic are read; they are read and decompressed ahead in
-    threads (:data:`READ_AHEAD`, :data:`READ_THREADS`) and their records gathered in batches
-    of about :data:`BATCH_BYTES` (one set of numpy operations per batch, not per chunk).
+    ``threads`` threads (:data:`READ_AHEAD` chunks ahead; 0: in this thread, for a process that
+    is one of several workers) and their records gathered in batches of about
+    :data:`BATCH_BYTES` (one set of numpy operations per batch, not per chunk).
 
     Raises
     ------
@@ -469,7 +476,7 @@ def scan(reader: BagReader, consumers: Sequence[Consumer], progress: Progress | 
         raise NotColumnar("truncated file")
     n = len(reader.files)
     for i, f in enumerate(reader.files):
-        _scan_file(f, reader.summary(i), i, consumers, _file_progress(prog, i, n))
+        _scan_file(f, reader.summary(i), i, consumers, _file_progress(prog, i, n), threads)
 
 
 def _read_generic(
@@ -537,10 +544,15 @@ class Reading(Consumer, Protocol):
 
 
 def read_all(
-    reader: BagReader, readings: Sequence[Reading], progress: Progress | None = None, *, fast: bool = True
+    reader: BagReader,
+    readings: Sequence[Reading],
+    progress: Progress | None = None,
+    *,
+    fast: bool = True,
+    threads: int = READ_THREADS,
 ) -> None:
-    """Fill every reading from one pass over the bag (:func:`scan`), or, where the files do not
-    allow it (``fast=False`` too), each through its generic path.
+    """Fill every reading from one pass over the bag (:func:`scan` with ``threads``), or, where
+    the files do not allow it (``fast=False`` too), each through its generic path.
 
     Raises
     ------
@@ -550,7 +562,7 @@ def read_all(
     prog = progress or (lambda _x: None)
     if fast:
         try:
-            scan(reader, readings, prog)
+            scan(reader, readings, prog, threads=threads)
             return
         except NotColumnar:
             pass

@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from wheelrail_monitor.bag import BagReader, TopicInfo
-from wheelrail_monitor.bag.columns import ColumnReading, Columns, Reading, read_all
+from wheelrail_monitor.bag.columns import READ_THREADS, ColumnReading, Columns, Reading, read_all
 from wheelrail_monitor.errors import BagError
 from wheelrail_monitor.estimator.align import nearest_value, value_at
 from wheelrail_monitor.interface import (
@@ -187,11 +187,11 @@ def check_types(path: Path, topics: dict[str, TopicInfo]) -> tuple[list[str], li
 
 
 def _read(
-    reader: BagReader, progress: Callable[[float], None], fast: bool, also: Sequence[Reading]
+    reader: BagReader, progress: Callable[[float], None], fast: bool, also: Sequence[Reading], threads: int
 ) -> tuple[dict[str, Columns], list[str]]:
     wanted, notes = check_types(reader.path, reader.topics)
     reading = ColumnReading(reader, {t: FIELDS[t] for t in wanted})
-    read_all(reader, [reading, *also], progress, fast=fast)
+    read_all(reader, [reading, *also], progress, fast=fast, threads=threads)
     return reading.columns(), notes
 
 
@@ -396,6 +396,7 @@ def load_bag_arrays(
     progress: Callable[[float], None] | None = None,
     fast: bool = True,
     also: Sequence[Reading] = (),
+    read_threads: int = READ_THREADS,
 ) -> BagArrays:
     """Read a bag's sensor, speed, torque, truth and live-estimate topics into arrays.
 
@@ -413,6 +414,8 @@ def load_bag_arrays(
     also : sequence of Reading, keyword-only
         More readings filled in the same pass over the bag (the at-limit estimator's inputs,
         the fleet's positions: :func:`wheelrail_monitor.bag.columns.read_all`).
+    read_threads : int, keyword-only
+        Threads decompressing ahead (0: none; a fleet worker, one of several processes).
 
     Returns
     -------
@@ -428,11 +431,11 @@ def load_bag_arrays(
     prog = progress or (lambda _x: None)
     if isinstance(path, BagReader):
         bag = path.path
-        cols, notes = _read(path, prog, fast, also)
+        cols, notes = _read(path, prog, fast, also, read_threads)
     else:
         with BagReader(path) as reader:
             bag = reader.path
-            cols, notes = _read(reader, prog, fast, also)
+            cols, notes = _read(reader, prog, fast, also, read_threads)
     counts = {t: len(c.log_ns) for t, c in cols.items()}
     imu = _imu_samples(bag, cols[IMU], output_rate)
     if imu.reordered:

@@ -134,7 +134,10 @@ def analyse_bag(bag: str, threshold: float) -> BagOutcome:
     try:
         with BagReader(bag) as reader:
             limit_reading, track_reading = LimitReading(reader), TrackReading(reader)
-            a = load_bag_arrays(reader, output_rate=cfg.output_rate, also=[limit_reading, track_reading])
+            # no read-ahead threads: the workers are the parallelism (one core each)
+            a = load_bag_arrays(
+                reader, output_rate=cfg.output_rate, also=[limit_reading, track_reading], read_threads=0
+            )
             res, _gaps = estimate_runs(a, config=cfg)
             wheels, modes = limit_reading.result()
             track = track_reading.result()
