@@ -85,9 +85,10 @@ def _name_is(buf: NDArray[np.uint8], pos: I64, length: I64, name: bytes) -> NDAr
     ok = length == len(name)
     if not np.any(ok):
         return ok
-    want = np.frombuffer(name, np.uint8)
-    idx = np.minimum(pos[:, None] + np.arange(len(name)), len(buf) - 1)
-    return ok & np.all(buf[idx] == want, axis=1)
+    n = len(name)  # the characters as one void value each: one gather, one comparison
+    at = np.ndarray(shape=(len(buf) - n + 1,), dtype=f"V{n}", buffer=buf, strides=(1,))
+    got = at[np.where(ok, np.minimum(pos, len(buf) - n), 0)]
+    return ok & (got == np.void(name))
 
 
 def _joint_columns(buf: NDArray[np.uint8], data: I64, size: I64) -> tuple[I64, F64, F64]:
