@@ -269,6 +269,12 @@ def test_fleet_local_cluster(fleet_dir: Path, rows: list[tuple[float, ...]], tmp
     assert (out / "events.csv").read_text() == before
 
 
+def _profiler_enabled() -> bool:
+    import dask
+
+    return bool(dask.config.get("distributed.worker.profile.enabled"))
+
+
 def test_workers_are_confined(fleet_dir: Path) -> None:
     """Every socket the cluster listens on is on 127.0.0.1; the workers have DDS on LOCALHOST
     and never load rclpy for a bag that the fast path reads."""
@@ -278,6 +284,8 @@ def test_workers_are_confined(fleet_dir: Path) -> None:
         assert o.ok and len(o.events) == 1 and o.has_position
         assert set(client.run(lambda: os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE")).values()) == {"LOCALHOST"}
         assert set(client.run(lambda: "rclpy" in sys.modules).values()) == {False}
+        # the local workers run without Dask's statistical profiler (LOCAL_DASK_CONFIG)
+        assert set(client.run(_profiler_enabled).values()) == {False}
         pids = [os.getpid(), *client.run(os.getpid).values()]
         nanny = {p.pid for pid in pids[1:] for p in [psutil.Process(pid).parent()] if p is not None}
         listening = [

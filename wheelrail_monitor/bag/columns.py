@@ -254,7 +254,7 @@ def _zstd() -> zstandard.ZstdDecompressor:
 
 
 #: Decompressed chunk records gathered at once by the fast path [bytes].
-BATCH_BYTES = 16 << 20
+BATCH_BYTES = 4 << 20
 
 
 def chunk_records(raw: bytes) -> bytes:

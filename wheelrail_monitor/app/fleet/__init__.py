@@ -55,6 +55,10 @@ __all__ = [
 CONNECT_TIMEOUT: float = 5.0
 #: The environment every worker process gets (and this one, before it starts any).
 WORKER_ENV = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+#: Dask settings of the local cluster: no statistical profiler in the workers (it samples every
+#: thread's stack every 10 ms and took 15 % of a worker's CPU per bag: 0.50 -> 0.43 s, measured on
+#: 8 bench bags of 10 min; a cluster given with ``--scheduler`` keeps its own settings).
+LOCAL_DASK_CONFIG = {"distributed.worker.profile.enabled": False}
 
 
 @dataclass(frozen=True)
@@ -178,7 +182,10 @@ def _client(workers: int | None, scheduler: str | None, timeout: float) -> Itera
             client.close()
         return
     n = workers or os.cpu_count() or 1
+    import dask
+
     with (
+        dask.config.set(LOCAL_DASK_CONFIG),
         LocalCluster(
             n_workers=n,
             threads_per_worker=1,
