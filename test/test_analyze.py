@@ -167,6 +167,80 @@ def test_plot_envelope_keeps_every_extreme() -> None:
     assert np.all(np.isnan(yy[:140]))  # the all-NaN buckets stay NaN
 
 
+def _png_pixels(path: Path) -> Any:
+    import matplotlib.image
+
+    return matplotlib.image.imread(path)
+
+
+def test_plot_built_ahead_draws_the_same_png(tmp_path: Path) -> None:
+    """The plot child's figure, built and warmed before its data and written with zlib level 1,
+    has the pixels of ``plot_adhesion``'s in one go: analyze's layout (12 000 estimates drawn as
+    envelopes, 60 unlabelled segments or 3 labelled ones, at-limit strips, a curve NaN at first)
+    and ``run``'s (per cent, grey bands, tight layout, the truth's own times)."""
+    from wheelrail_monitor.app.plots import GREY_BANDS, AdhesionPlot, Curve, plot_adhesion
+
+    rng = np.random.default_rng(5)
+    t = np.arange(12_000) / 20.0
+    est = 0.25 + 0.02 * rng.standard_normal(len(t))
+    truth = np.where((t // 10) % 2 == 0, 0.4, 0.1)
+    many = [(10.0 * i, 10.0 * i + 10.0, f"{truth[200 * i]:.2f} C_A") for i in range(60)]
+    analyze_layout: dict[str, Any] = {"figsize": (11.0, 4.5), "margins": (0.07, 0.98, 0.12, 0.92)}
+    curves = [
+        Curve(np.where(t > 30.0, est - 0.05, np.nan), style={"color": "C4", "ls": "--", "label": "lower bound"}),
+        Curve(est, style={"color": "C0", "lw": 1.0, "label": "estimate", "zorder": 4}),
+    ]
+    cases: list[tuple[dict[str, Any], dict[str, Any]]] = [
+        (analyze_layout, {"t": t, "estimate": None, "truth": truth, "extra": curves, "segments": many,
+                          "marks": [(100.0, 130.0), (400.0, 401.0)], "title": "bag: adhesion estimate"}),
+        (analyze_layout, {"t": t[:600], "estimate": est[:600], "truth": truth[:600], "segments": many[:3],
+                          "title": "short"}),
+        ({"percent": True, "xlabel": "simulated time [s]", "ylabel": "adhesion level [%]"},
+         {"t": t[:800], "estimate": est[:800], "truth": [0.4, 0.1, 0.4, 0.1, 0.1], "truth_t": [0, 10, 20, 30, 40],
+          "segments": many[:4], "band_colors": GREY_BANDS, "ylim": (0.0, 50.0), "truth_style": {"ls": "--"},
+          "extra": [Curve(est[:400] - 0.1, t=t[:800:2], style={"ls": ":", "label": "lower bound"})]}),
+    ]  # fmt: skip
+    for i, (layout, data) in enumerate(cases):
+        plot_adhesion(tmp_path / f"ref{i}.png", **layout, **data)
+        fig = AdhesionPlot(**layout)
+        fig.warm()
+        fig.draw(tmp_path / f"ahead{i}.png", **data, compress_level=1)
+        assert_array_equal(_png_pixels(tmp_path / f"ahead{i}.png"), _png_pixels(tmp_path / f"ref{i}.png"))
+        with pytest.raises(RuntimeError, match="draws once"):
+            fig.draw(tmp_path / "again.png", **data)
+
+
+@pytest.mark.parametrize(
+    ("scale", "offset", "ylim", "title", "stays", "moved"),
+    [
+        (1.0, 0.0, (0.0, None), "bag: adhesion estimate (200 Hz IMU, 12000 estimates)", True, False),
+        (100.0, 0.0, (0.0, 50.0), "a long title " * 12, True, False),
+        (1e-6, 0.0, (None, None), "a long title " * 12, False, True),  # the offset text "1e-7" pushes it up
+        (1e-4, 5.0, (None, None), "short", False, False),  # an offset text, but not under the title
+    ],
+)
+def test_title_is_placed_where_matplotlib_places_it(
+    scale: float, offset: float, ylim: tuple[float | None, float | None], title: str, stays: bool, moved: bool
+) -> None:
+    """``plot_adhesion`` places the title at y = 1 without matplotlib's layout check
+    (``_title_stays``) only where that check, run here on the same axes, leaves it at y = 1."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from wheelrail_monitor.app.plots import _title_stays
+
+    t = np.arange(800) / 20.0
+    fig = Figure(figsize=(9.0, 3.6))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    ax.plot(t, offset + scale * (0.3 + 0.05 * np.sin(t)))
+    ax.set_ylim(*ylim)
+    assert _title_stays(ax) == stays
+    ax.set_title(title, fontsize=9)  # placed automatically
+    fig.canvas.draw()
+    assert (ax.title.get_position()[1] > 1.0) == moved
+
+
 def test_plot_child_starts_light() -> None:
     """The plot child reaches matplotlib without importing the analyze package (pipeline, mcap)
     or rclpy, and says so on stdout before it waits for the plot."""

@@ -5,9 +5,14 @@ design the same values to round-off, and the ``analyze`` process imports no scip
 from __future__ import annotations
 
 import math
+import os
+import signal
 import subprocess
 import sys
+import threading
 from pathlib import Path
+
+import numpy as np
 
 from wheelrail_monitor.devtools.sample_bag import write_sample_bag
 
@@ -45,3 +50,40 @@ def test_cli_plot_child_is_used_or_dropped_never_left(tmp_path: Path) -> None:
     assert cli.main(["analyze", str(bag), "--out", str(tmp_path / "o")]) == 0
     assert (tmp_path / "o" / "estimate.png").read_bytes()[:4] == b"\x89PNG"
     assert {c.pid for c in me.children(recursive=True)} - before == set()
+
+
+def test_plot_worker_hands_the_plot_over_without_waiting(tmp_path: Path) -> None:
+    """``PlotWorker.send`` returns while its child cannot read (stopped, as a child still importing
+    matplotlib would not read), so that analyze writes its CSV meanwhile; the child then draws.
+    1.6 MB of plot data: far more than a pipe holds."""
+    from wheelrail_monitor.app.analyze.output import PlotWorker
+
+    n = 100_000
+    t = np.arange(n) / 200.0
+    kw = {
+        "path": tmp_path / "estimate.png",
+        "t": t,
+        "est": 0.3 + 0.01 * np.sin(t),
+        "valid": t > 1.0,
+        "truth": np.full(n, 0.3),
+        "live": None,
+        "segments": [(0.0, t[-1], "0.30 C_A")],
+        "title": "stopped child",
+        "force": False,
+    }
+    w = PlotWorker()
+    try:
+        assert w.proc is not None
+        os.kill(w.proc.pid, signal.SIGSTOP)
+        try:
+            sent = threading.Thread(target=lambda: w.send(**kw), daemon=True)
+            sent.start()
+            sent.join(20.0)
+            waited = sent.is_alive()
+        finally:
+            os.kill(w.proc.pid, signal.SIGCONT)
+        assert not waited, "send() waited for the child to read the plot"
+        w.finish()
+    finally:
+        w.close()
+    assert (tmp_path / "estimate.png").read_bytes()[:4] == b"\x89PNG"

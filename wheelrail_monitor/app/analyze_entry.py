@@ -10,7 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-__all__ = ["PLOT_PROCESS", "start_plot_child", "take_plot_child", "cmd_analyze"]
+__all__ = ["PLOT_PROCESS", "spawn_plot_child", "start_plot_child", "take_plot_child", "cmd_analyze"]
 
 #: The plot child's script (``app/analyze/plot_process.py``, :data:`.analyze.output.PLOT_PROCESS`).
 PLOT_PROCESS = Path(__file__).resolve().parent / "analyze" / "plot_process.py"
@@ -18,20 +18,25 @@ PLOT_PROCESS = Path(__file__).resolve().parent / "analyze" / "plot_process.py"
 _early: subprocess.Popen[bytes] | None = None
 
 
-def start_plot_child() -> None:
-    """Start the plot child now (once); :class:`~.analyze.output.PlotWorker` takes it over."""
-    global _early
-    if _early is not None:
-        return
+def spawn_plot_child() -> subprocess.Popen[bytes] | None:
+    """A new plot child, ``python -P plot_process.py`` with pipes on its stdin, stdout and stderr
+    (None if it cannot be started)."""
     try:
-        _early = subprocess.Popen(
+        return subprocess.Popen(
             [sys.executable, "-P", str(PLOT_PROCESS)],  # -P: not its directory on sys.path
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
         )
     except OSError:
-        _early = None
+        return None
+
+
+def start_plot_child() -> None:
+    """Start the plot child now (once); :class:`~.analyze.output.PlotWorker` takes it over."""
+    global _early
+    if _early is None:
+        _early = spawn_plot_child()
 
 
 def take_plot_child() -> subprocess.Popen[bytes] | None:

@@ -11,13 +11,16 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+import matplotlib
 import numpy as np
+import PIL.Image
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import PolyCollection
 from matplotlib.figure import Figure
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["Curve", "plot_adhesion", "envelope", "MAX_POINTS", "BAND_COLORS", "GREY_BANDS"]
+__all__ = ["Curve", "plot_adhesion", "AdhesionPlot", "envelope", "MAX_POINTS", "BAND_COLORS", "GREY_BANDS"]
 
 #: Above this many samples a line is drawn as a min/max envelope (nothing finer than a pixel
 #: column is visible anyway, and a 1 h bag plots in 0.4 s instead of 1.5 s).
@@ -109,6 +112,7 @@ def plot_adhesion(
     margins: tuple[float, float, float, float] | None = None,
     max_points: int = MAX_POINTS,
     overwrite: bool = True,
+    compress_level: int | None = None,
 ) -> None:
     """Write a PNG of the adhesion estimate against the truth over time.
 
@@ -169,6 +173,9 @@ def plot_adhesion(
         Longer lines are drawn as a min/max envelope of ``max_points // 2`` buckets.
     overwrite : bool
         If False, an existing ``path`` is not replaced: :class:`FileExistsError`.
+    compress_level : int, optional
+        zlib level of the PNG, 0-9 (None: Pillow's default, 6; 1 writes it in ~2/3 of the
+        time, ~20 % larger, the same pixels).
 
     Raises
     ------
@@ -176,77 +183,200 @@ def plot_adhesion(
         ``path`` cannot be written (:class:`FileExistsError` with ``overwrite=False``); the
         caller turns it into its own error.
     """
-    scale = 100.0 if percent else 1.0
-    tt = np.asarray(t, dtype=np.float64)
+    AdhesionPlot(
+        percent=percent, xlabel=xlabel, ylabel=ylabel, figsize=figsize, dpi=dpi, fontsize=fontsize, margins=margins
+    ).draw(
+        path,
+        t,
+        estimate,
+        valid=valid,
+        truth=truth,
+        truth_t=truth_t,
+        truth_step=truth_step,
+        extra=extra,
+        segments=segments,
+        marks=marks,
+        mark_label=mark_label,
+        segment_style=segment_style,
+        band_colors=band_colors,
+        ylim=ylim,
+        xlim=xlim,
+        title=title,
+        estimate_style=estimate_style,
+        truth_style=truth_style,
+        max_points=max_points,
+        overwrite=overwrite,
+        compress_level=compress_level,
+    )
 
-    def line(x: NDArray[np.float64], y: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        y = scale * y
-        return envelope(x, y, max_points // 2) if len(x) > max_points else (x, y)
 
-    fig = Figure(figsize=figsize, dpi=dpi)
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot()
-    if margins is not None:
-        left, right, bottom, top = margins
-        fig.subplots_adjust(left=left, right=right, bottom=bottom, top=top)
-    labelled = len(segments) <= MAX_LABELS
-    xaxis = ax.get_xaxis_transform()  # x in data, y over the whole axes (0..1)
-    if segments and segment_style == "bands":
-        bands = [[(a, 0.0), (b, 0.0), (b, 1.0), (a, 1.0)] for a, b, _ in segments]
-        colors = [band_colors[i % 2] for i in range(len(bands))]
-        ax.add_collection(PolyCollection(bands, facecolors=colors, linewidths=0, zorder=0, transform=xaxis))
-    for a, _b, name in segments:
-        if segment_style == "lines":
-            ax.axvline(a, color="0.7", lw=0.6, zorder=1)
-        if labelled and name:
-            top_label = segment_style == "bands"
-            ax.text(
-                a,
-                0.99 if top_label else 0.02,
-                f" {name}",
-                transform=xaxis,
-                va="top" if top_label else "bottom",
-                ha="left",
-                fontsize=fontsize,
-                color="k" if top_label else "0.3",
+class AdhesionPlot:
+    """The figure of :func:`plot_adhesion` before its data: figure, Agg canvas, axes, margins,
+    axis labels and grid, and after :meth:`warm` the tick artists, so that a process waiting
+    for the data can build it ahead (the ``analyze`` plot child, ``docs/analyze.md``). The PNG
+    is the same as :func:`plot_adhesion`'s with the same arguments. Draws once (:meth:`draw`).
+
+    Parameters
+    ----------
+    percent, xlabel, ylabel, figsize, dpi, fontsize, margins
+        As in :func:`plot_adhesion`.
+    """
+
+    def __init__(
+        self,
+        *,
+        percent: bool = False,
+        xlabel: str = "time [s]",
+        ylabel: str | None = None,
+        figsize: tuple[float, float] = (9.0, 3.6),
+        dpi: float = 100.0,
+        fontsize: float = 8.0,
+        margins: tuple[float, float, float, float] | None = None,
+    ) -> None:
+        self.percent = percent
+        self.dpi = dpi
+        self.fontsize = fontsize
+        self._tight = margins is None
+        self._drawn = False
+        self.fig = Figure(figsize=figsize, dpi=dpi)
+        self.canvas = FigureCanvasAgg(self.fig)
+        self.ax = ax = self.fig.add_subplot()
+        if margins is not None:
+            left, right, bottom, top = margins
+            self.fig.subplots_adjust(left=left, right=right, bottom=bottom, top=top)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel if ylabel is not None else ("adhesion [%]" if percent else "adhesion [-]"))
+        ax.grid(alpha=0.3)
+
+    def warm(self, ticks: int = 12) -> None:
+        """Do now what the first draw would do before it needs the data: make ``ticks`` tick
+        artists per axis (a draw takes the ones it needs; making them is a fifth of drawing this
+        figure), lay out the axis labels (the font loaded) and load Pillow's image plugins (which
+        its first ``save`` imports)."""
+        self.ax.xaxis.get_major_ticks(ticks)
+        self.ax.yaxis.get_major_ticks(ticks)
+        renderer = self.canvas.get_renderer()
+        self.ax.xaxis.label.get_window_extent(renderer)
+        self.ax.yaxis.label.get_window_extent(renderer)
+        PIL.Image.preinit()
+
+    def draw(
+        self,
+        path: str | os.PathLike[str],
+        t: ArrayLike,
+        estimate: ArrayLike | None,
+        *,
+        valid: ArrayLike | None = None,
+        truth: ArrayLike | None = None,
+        truth_t: ArrayLike | None = None,
+        truth_step: bool = True,
+        extra: Sequence[Curve] = (),
+        segments: Sequence[tuple[float, float, str]] = (),
+        marks: Sequence[tuple[float, float]] = (),
+        mark_label: str = "at the limit",
+        segment_style: Literal["bands", "lines"] = "bands",
+        band_colors: tuple[str, str] = BAND_COLORS,
+        ylim: tuple[float | None, float | None] = (0.0, None),
+        xlim: tuple[float | None, float | None] | None = None,
+        title: str | None = None,
+        estimate_style: Mapping[str, Any] | None = None,
+        truth_style: Mapping[str, Any] | None = None,
+        max_points: int = MAX_POINTS,
+        overwrite: bool = True,
+        compress_level: int | None = None,
+    ) -> None:
+        """Draw the data and write the PNG: the keywords of :func:`plot_adhesion`.
+
+        Raises
+        ------
+        OSError
+            ``path`` cannot be written (:class:`FileExistsError` with ``overwrite=False``).
+        RuntimeError
+            Called a second time.
+        """
+        if self._drawn:
+            raise RuntimeError("an AdhesionPlot draws once")
+        self._drawn = True
+        fig, ax, fontsize = self.fig, self.ax, self.fontsize
+        scale = 100.0 if self.percent else 1.0
+        tt = np.asarray(t, dtype=np.float64)
+
+        def line(x: NDArray[np.float64], y: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+            y = scale * y
+            return envelope(x, y, max_points // 2) if len(x) > max_points else (x, y)
+
+        labelled = len(segments) <= MAX_LABELS
+        xaxis = ax.get_xaxis_transform()  # x in data, y over the whole axes (0..1)
+        if segments and segment_style == "bands":
+            bands = [[(a, 0.0), (b, 0.0), (b, 1.0), (a, 1.0)] for a, b, _ in segments]
+            colors = [band_colors[i % 2] for i in range(len(bands))]
+            ax.add_collection(PolyCollection(bands, facecolors=colors, linewidths=0, zorder=0, transform=xaxis))
+        for a, _b, name in segments:
+            if segment_style == "lines":
+                ax.axvline(a, color="0.7", lw=0.6, zorder=1)
+            if labelled and name:
+                top_label = segment_style == "bands"
+                ax.text(
+                    a,
+                    0.99 if top_label else 0.02,
+                    f" {name}",
+                    transform=xaxis,
+                    va="top" if top_label else "bottom",
+                    ha="left",
+                    fontsize=fontsize,
+                    color="k" if top_label else "0.3",
+                )
+        if marks:
+            strips = [[(a, 0.0), (b, 0.0), (b, 0.03), (a, 0.03)] for a, b in marks]
+            ax.add_collection(
+                PolyCollection(
+                    strips, facecolors="C3", alpha=0.7, linewidths=0, zorder=5, transform=xaxis, label=mark_label
+                )
             )
-    if marks:
-        strips = [[(a, 0.0), (b, 0.0), (b, 0.03), (a, 0.03)] for a, b in marks]
-        ax.add_collection(
-            PolyCollection(
-                strips, facecolors="C3", alpha=0.7, linewidths=0, zorder=5, transform=xaxis, label=mark_label
-            )
-        )
-    if truth is not None:
-        tr = np.asarray(truth, dtype=np.float64)
-        tr_t = tt if truth_t is None else np.asarray(truth_t, dtype=np.float64)
-        style = {**_TRUTH_STYLE, **(truth_style or {})}
-        if truth_step:
-            ax.step(*line(tr_t, tr), where="post", **style)
-        else:
-            ax.plot(*line(tr_t, tr), **style)
-    if estimate is not None:
-        est = np.asarray(estimate, dtype=np.float64)
-        if valid is not None:
-            est = np.where(np.asarray(valid, dtype=bool), est, np.nan)
-        ax.plot(*line(tt, est), **{**_ESTIMATE_STYLE, **(estimate_style or {})})
-    for c in extra:
-        ct = tt if c.t is None else np.asarray(c.t, dtype=np.float64)
-        if c.step:
-            ax.step(*line(ct, np.asarray(c.y, dtype=np.float64)), where="post", **c.style)
-        else:
-            ax.plot(*line(ct, np.asarray(c.y, dtype=np.float64)), **c.style)
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel if ylabel is not None else ("adhesion [%]" if percent else "adhesion [-]"))
-    if title:
-        ax.set_title(title, fontsize=9)
-    ax.set_ylim(*ylim)
-    if xlim is not None:
-        ax.set_xlim(*xlim)
-    ax.grid(alpha=0.3)
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(loc="upper right", fontsize=fontsize)
-    if margins is None:
-        fig.tight_layout()
-    with open(path, "wb" if overwrite else "xb") as fh:
-        fig.savefig(fh, format="png", dpi=dpi)
+        if truth is not None:
+            tr = np.asarray(truth, dtype=np.float64)
+            tr_t = tt if truth_t is None else np.asarray(truth_t, dtype=np.float64)
+            style = {**_TRUTH_STYLE, **(truth_style or {})}
+            if truth_step:
+                ax.step(*line(tr_t, tr), where="post", **style)
+            else:
+                ax.plot(*line(tr_t, tr), **style)
+        if estimate is not None:
+            est = np.asarray(estimate, dtype=np.float64)
+            if valid is not None:
+                est = np.where(np.asarray(valid, dtype=bool), est, np.nan)
+            ax.plot(*line(tt, est), **{**_ESTIMATE_STYLE, **(estimate_style or {})})
+        for c in extra:
+            ct = tt if c.t is None else np.asarray(c.t, dtype=np.float64)
+            if c.step:
+                ax.step(*line(ct, np.asarray(c.y, dtype=np.float64)), where="post", **c.style)
+            else:
+                ax.plot(*line(ct, np.asarray(c.y, dtype=np.float64)), **c.style)
+        ax.set_ylim(*ylim)
+        if xlim is not None:
+            ax.set_xlim(*xlim)
+        if title:
+            # placed where matplotlib's automatic title layout would put it when nothing can push it
+            # up (its check, a layout of the y tick labels, costs a fifth of the draw)
+            auto = matplotlib.rcParams["axes.titley"] is None
+            ax.set_title(title, fontsize=9, y=1.0 if auto and _title_stays(ax) else None)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="upper right", fontsize=fontsize)
+        if self._tight:
+            fig.tight_layout()
+        pil = None if compress_level is None else {"compress_level": compress_level}
+        with open(path, "wb" if overwrite else "xb") as fh:
+            fig.savefig(fh, format="png", dpi=self.dpi, pil_kwargs=pil)
+
+
+def _title_stays(ax: Axes) -> bool:
+    """Whether matplotlib's automatic title position of ``ax`` (one axes, no twins) is the
+    default one, y = 1: its x axis has ticks and label at the bottom, and its y axis shows no
+    offset text (``1e-5``, ``+1.2``) that the title could overlap (the view limits are final)."""
+    if ax.xaxis.get_ticks_position() in ("top", "unknown") or ax.xaxis.get_label_position() == "top":
+        return False
+    fmt = ax.yaxis.get_major_formatter()
+    if not ax.yaxis.offsetText.get_visible():
+        return True
+    fmt.set_locs(list(ax.yaxis.get_majorticklocs()))
+    return not fmt.get_offset()

@@ -7,6 +7,7 @@ import math
 import pickle
 import subprocess
 import sys
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 from typing import IO, Any
@@ -274,7 +275,7 @@ def plot(**kwargs: Any) -> None:
 
 class PlotWorker:
     """The plot in a child process (:data:`PLOT_PROCESS`), started first, so that importing
-    matplotlib (about 0.4 s) overlaps reading and estimating on another core.
+    matplotlib (about 0.3 s) overlaps reading and estimating on another core.
 
     Falls back to plotting in this process when the child cannot be started or never got going
     (it writes a line on its stdout once it has imported matplotlib and the package).
@@ -283,49 +284,37 @@ class PlotWorker:
     def __init__(self) -> None:
         self._path = ""
         self._kwargs: dict[str, Any] = {}
-        from wheelrail_monitor.app.analyze_entry import take_plot_child
+        self._writer: threading.Thread | None = None
+        from wheelrail_monitor.app.analyze_entry import spawn_plot_child, take_plot_child
 
-        self.proc: subprocess.Popen[bytes] | None = take_plot_child()  # started by the CLI before its imports
-        if self.proc is not None:
-            return
-        try:
-            self.proc = subprocess.Popen(
-                [sys.executable, "-P", str(PLOT_PROCESS)],  # -P: not its directory on sys.path
-                stdin=subprocess.PIPE,
-                stdout=subprocess.PIPE,
-                stderr=subprocess.PIPE,
-            )
-        except OSError:
-            self.proc = None
+        # started by the CLI before its imports, or now
+        self.proc: subprocess.Popen[bytes] | None = take_plot_child() or spawn_plot_child()
 
     def send(self, **kwargs: Any) -> None:
-        """Hand the plot (the keywords of :func:`.plot_process.draw`) to the child, waiting on its stdin; in
-        this process without a child."""
+        """Hand the plot (the keywords of :func:`.plot_process.draw`) to the child without waiting
+        for it (a thread writes its stdin: a child still importing matplotlib reads it only then);
+        in this process without a child."""
         self._path = str(kwargs["path"])
         self._kwargs = kwargs
         if self.proc is None:
             plot(**kwargs)
             return
         assert self.proc.stdin is not None
-        try:
-            self.proc.stdin.write(pickle.dumps(kwargs, protocol=pickle.HIGHEST_PROTOCOL))
-            self.proc.stdin.close()
-        except BrokenPipeError:  # the child died: finish() reports it
-            try:
-                self.proc.stdin.close()
-            except OSError:
-                pass
+        data = pickle.dumps(kwargs, protocol=pickle.HIGHEST_PROTOCOL)
+        self._writer = threading.Thread(target=_feed, args=(self.proc.stdin, data), name="plot-stdin", daemon=True)
+        self._writer.start()
 
     def finish(self) -> None:
         """Wait for the child; raises BagError with its one-line message if it failed."""
         if self.proc is None:
             return
         assert self.proc.stdout is not None and self.proc.stderr is not None
-        err = self.proc.stderr.read()
+        err = self.proc.stderr.read()  # to its end: the child has exited (or closed it)
         self.proc.stderr.close()
         started = bool(self.proc.stdout.read())
         self.proc.stdout.close()
         rc = self.proc.wait()
+        self._join()
         if rc != 0 and not started:  # the child never got going (the package not importable there)
             try:
                 plot(**self._kwargs)
@@ -344,12 +333,32 @@ class PlotWorker:
         if self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait()
+        self._join()  # its write ends with the child (a broken pipe)
         for f in (self.proc.stdin, self.proc.stdout, self.proc.stderr):
             try:
                 if f is not None:
                     f.close()
             except OSError:  # a broken pipe to a dead child
                 pass
+
+    def _join(self) -> None:
+        if self._writer is not None:
+            self._writer.join()
+            self._writer = None
+
+
+def _feed(pipe: IO[bytes], data: bytes) -> None:
+    """Write ``data`` into the child's stdin and close it; a child that died (a broken pipe) is
+    reported by :meth:`PlotWorker.finish`."""
+    try:
+        pipe.write(data)
+    except (BrokenPipeError, ValueError):  # ValueError: closed by PlotWorker.close
+        pass
+    finally:
+        try:
+            pipe.close()
+        except OSError:
+            pass
 
 
 class Progress:

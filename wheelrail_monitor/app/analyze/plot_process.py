@@ -4,22 +4,25 @@ The child is started as ``python -P <this file>``, not with ``-m``: that would i
 ``analyze`` package first, and the child must be quick to reach its one slow import, matplotlib,
 which overlaps the parent's reading. So this module imports only numpy, :mod:`wheelrail_monitor.app.plots`
 and the package's errors and interface, and is given plain data (arrays, tuples). It says it has
-started with one line on its stdout, then draws what its parent
-(:class:`~wheelrail_monitor.app.analyze.output.PlotWorker`) pickles into its stdin.
+started with one line on its stdout, builds the figure without its data (:func:`new_figure`) while
+its parent (:class:`~wheelrail_monitor.app.analyze.output.PlotWorker`) still reads and estimates,
+then draws what that parent pickles into its stdin and ends with ``os._exit`` (no teardown of
+matplotlib's modules). Timings: ``docs/analyze.md``, "Speed work (issue 13)".
 """
 
 from __future__ import annotations
 
+import os
 import pickle
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from wheelrail_monitor.app.plots import Curve, plot_adhesion
+from wheelrail_monitor.app.plots import AdhesionPlot, Curve
 from wheelrail_monitor.errors import BagError
 from wheelrail_monitor.interface import ESTIMATE
 
@@ -32,6 +35,17 @@ _LIVE_STYLE = {"color": "C1", "lw": 2.5, "alpha": 0.5, "label": f"live {ESTIMATE
 _ESTIMATE_STYLE = {"color": "C0", "lw": 1.0, "label": "estimate (offline, valid)", "zorder": 4}
 _LIMIT_STYLE = {"color": "C2", "lw": 2.0, "label": "at-limit estimate (published)", "zorder": 6}
 _BOUND_STYLE = {"color": "C4", "lw": 0.8, "ls": "--", "label": "lower bound", "zorder": 3}
+#: The figure's layout (:class:`~wheelrail_monitor.app.plots.AdhesionPlot`), known before the data.
+_LAYOUT: dict[str, Any] = {"figsize": (11.0, 4.5), "margins": (0.07, 0.98, 0.12, 0.92)}
+#: zlib level of the PNG: 1 writes it in ~2/3 of Pillow's default time (6), ~20 % larger.
+_COMPRESS_LEVEL = 1
+
+
+def new_figure() -> AdhesionPlot:
+    """The figure of :func:`draw`, without data, its tick artists made (:meth:`.AdhesionPlot.warm`)."""
+    fig = AdhesionPlot(**_LAYOUT)
+    fig.warm()
+    return fig
 
 
 def draw(
@@ -48,11 +62,13 @@ def draw(
     limit_estimate: F64 | None = None,
     lower_bound: F64 | None = None,
     at_limit: Sequence[tuple[float, float]] = (),
+    figure: AdhesionPlot | None = None,
 ) -> None:
     """``estimate.png``: truth, live estimate and the valid estimates over time, the segments
     ``(start, end, label)`` shaded and labelled (:func:`~wheelrail_monitor.app.plots.plot_adhesion`);
     the at-limit estimator's published estimates (points), its lower bound (dashed) and the
-    at-limit stretches ``(start, end)`` (a strip along the bottom).
+    at-limit stretches ``(start, end)`` (a strip along the bottom). ``figure``: one of
+    :func:`new_figure`, built while waiting for the data (default: a new one).
 
     Raises
     ------
@@ -66,7 +82,7 @@ def draw(
     if limit_estimate is not None and np.any(np.isfinite(limit_estimate)):
         extra.append(Curve(limit_estimate, style=_LIMIT_STYLE))  # drawn (and listed) last
     try:
-        plot_adhesion(
+        (figure or new_figure()).draw(
             path,
             t,
             None,
@@ -75,9 +91,8 @@ def draw(
             segments=segments,
             marks=at_limit,
             title=title,
-            figsize=(11.0, 4.5),
-            margins=(0.07, 0.98, 0.12, 0.92),
             overwrite=force,
+            compress_level=_COMPRESS_LEVEL,
         )
     except FileExistsError:
         raise BagError(f"{path}: already exists (use --force to overwrite)") from None
@@ -93,11 +108,15 @@ def main(stdin: IO[bytes], stdout: IO[bytes], stderr: IO[str]) -> int:
     stdout.write(b"started\n")
     stdout.flush()
     try:
+        figure: AdhesionPlot | None = new_figure()  # while the parent still reads and estimates
+    except Exception:  # noqa: BLE001 - draw() makes its own and reports what fails
+        figure = None
+    try:
         kwargs = pickle.load(stdin)  # only what our own parent process wrote into the pipe
     except EOFError:  # the parent gave up (bag error, Ctrl-C)
         return 0
     try:
-        draw(**kwargs)
+        draw(**kwargs, figure=figure)
     except BagError as exc:
         stderr.write(f"{exc}\n")
         return 2
@@ -109,4 +128,7 @@ def main(stdin: IO[bytes], stdout: IO[bytes], stderr: IO[str]) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main(sys.stdin.buffer, sys.stdout.buffer, sys.stderr))
+    rc = main(sys.stdin.buffer, sys.stdout.buffer, sys.stderr)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(rc)  # the PNG is closed: skip the interpreter's teardown (~80 ms with matplotlib loaded)
