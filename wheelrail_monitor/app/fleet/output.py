@@ -160,9 +160,12 @@ def plot_events(path: Path, outcomes: Sequence[BagOutcome], threshold: float, *,
     from matplotlib import colormaps
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.cm import ScalarMappable
+    from matplotlib.collections import LineCollection
     from matplotlib.colors import Normalize
     from matplotlib.figure import Figure
 
+    # One collection per kind of mark (routes, event stretches, event starts), not an artist per
+    # event: a day of a fleet has thousands of events (16 bench bags, 240 events: 0.7 -> 0.2 s).
     ok = [o for o in outcomes if o.ok]
     mapped = [o for o in ok if o.has_position]
     n_ev = sum(len(o.events) for o in ok)
@@ -177,18 +180,29 @@ def plot_events(path: Path, outcomes: Sequence[BagOutcome], threshold: float, *,
     if mapped:
         ax = axes[0]
         lat0 = sum(lat for o in mapped for _, lat in o.route[:1]) / len(mapped)
-        for o in mapped:
-            xs, ys = zip(*o.route, strict=True)
-            ax.plot(xs, ys, color="0.75", lw=1.0, zorder=1)
-        for o in mapped:
-            for e in o.events:
-                if e.latitude is None or e.longitude is None:
-                    continue
-                c = cmap(norm(e.min_adhesion))
-                if len(e.path) >= 2:
-                    xs, ys = zip(*e.path, strict=True)
-                    ax.plot(xs, ys, color=c, lw=4.0, solid_capstyle="round", zorder=3)
-                ax.plot([e.longitude], [e.latitude], "o", ms=4, color=c, mec="k", mew=0.4, zorder=4)
+        ax.add_collection(LineCollection([o.route for o in mapped], colors="0.75", linewidths=1.0, zorder=1))
+        placed = [e for o in mapped for e in o.events if e.latitude is not None and e.longitude is not None]
+        stretches = [e for e in placed if len(e.path) >= 2]
+        if stretches:
+            ax.add_collection(
+                LineCollection(
+                    [e.path for e in stretches],
+                    colors=cmap(norm([e.min_adhesion for e in stretches])),
+                    linewidths=4.0,
+                    capstyle="round",
+                    zorder=3,
+                )
+            )
+        if placed:
+            ax.scatter(
+                [float(e.longitude or 0.0) for e in placed],  # not None: filtered above
+                [float(e.latitude or 0.0) for e in placed],
+                s=16.0,
+                c=cmap(norm([e.min_adhesion for e in placed])),
+                edgecolors="k",
+                linewidths=0.4,
+                zorder=4,
+            )
         lons = [x for o in mapped for x, _ in o.route]
         lats = [y for o in mapped for _, y in o.route]
         k = max(0.05, math.cos(math.radians(lat0)))  # degrees of longitude per degree of latitude on the ground
@@ -204,12 +218,21 @@ def plot_events(path: Path, outcomes: Sequence[BagOutcome], threshold: float, *,
         ax.set_title(f"low-adhesion events (estimate < {threshold:g}), routes of {len(mapped)} bag(s)", fontsize=9)
         fig.colorbar(colour, ax=ax, label="minimum adhesion [-]", shrink=0.8)
     ax = axes[-1]
-    for i, o in enumerate(ok):
-        ax.plot([0.0, o.distance_m / 1e3], [i, i], color="0.75", lw=1.0, zorder=1)
-        for e in o.events:
-            c = cmap(norm(e.min_adhesion))
-            ax.plot([e.distance_m / 1e3, e.end_distance_m / 1e3], [i, i], color=c, lw=6.0, zorder=3)
-            ax.plot([e.distance_m / 1e3], [i], "|", ms=9, color="k", zorder=4)
+    ax.add_collection(
+        LineCollection([[(0.0, i), (o.distance_m / 1e3, i)] for i, o in enumerate(ok)], colors="0.75", linewidths=1.0)
+    )
+    along = [(i, e) for i, o in enumerate(ok) for e in o.events]
+    if along:
+        ax.add_collection(
+            LineCollection(
+                [[(e.distance_m / 1e3, i), (e.end_distance_m / 1e3, i)] for i, e in along],
+                colors=cmap(norm([e.min_adhesion for _, e in along])),
+                linewidths=6.0,
+                zorder=3,
+            )
+        )
+        ax.scatter([e.distance_m / 1e3 for _, e in along], [i for i, _ in along], s=81.0, marker="|", c="k", zorder=4)
+    ax.set_xlim(0.0, max([o.distance_m / 1e3 for o in ok] + [e.end_distance_m / 1e3 for _, e in along] + [1e-3]) * 1.02)
     ax.set_ylim(len(ok) - 0.5, -0.5)
     if len(ok) <= MAX_BAG_LABELS:
         ax.set_yticks(range(len(ok)), [Path(o.bag).name for o in ok], fontsize=7)
