@@ -259,6 +259,21 @@ def test_plot_child_starts_light() -> None:
     assert not {m for m in loaded if m.startswith(("wheelrail_monitor.app.analyze", "wheelrail_monitor.estimator"))}
 
 
+def test_plot_child_runs_the_clean_ups_it_registered(tmp_path: Path) -> None:
+    """Without a writable config directory matplotlib makes a temporary one and removes it at
+    exit; the child, which ends without the interpreter's teardown, still removes it."""
+    from wheelrail_monitor.app.analyze.output import PLOT_PROCESS
+
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    (tmp_path / "file").write_text("")
+    env = dict(os.environ, MPLCONFIGDIR=str(tmp_path / "file" / "mpl"), TMPDIR=str(tmp))
+    p = subprocess.run([sys.executable, "-P", str(PLOT_PROCESS)], input=b"", capture_output=True, env=env, timeout=60)
+    assert p.returncode == 0 and p.stdout == b"started\n", p.stderr[-2000:]
+    assert b"temporary cache directory" in p.stderr  # matplotlib did make one
+    assert list(tmp.iterdir()) == []
+
+
 def test_summary_names_segments(bag: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     r = analyze(bag, tmp_path / "o", plot_process=False)
     printed = capsys.readouterr().out

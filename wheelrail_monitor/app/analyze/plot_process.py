@@ -12,6 +12,7 @@ matplotlib's modules). Timings: ``docs/analyze.md``, "Speed work (issue 13)".
 
 from __future__ import annotations
 
+import atexit
 import os
 import pickle
 import sys
@@ -129,6 +130,7 @@ def main(stdin: IO[bytes], stdout: IO[bytes], stderr: IO[str]) -> int:
 
 if __name__ == "__main__":
     rc = main(sys.stdin.buffer, sys.stdout.buffer, sys.stderr)
+    atexit._run_exitfuncs()  # the registered clean-ups (matplotlib's temporary config directory)
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(rc)  # the PNG is closed: skip the interpreter's teardown (~80 ms with matplotlib loaded)
