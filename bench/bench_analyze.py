@@ -72,9 +72,22 @@ print(me.ru_utime + me.ru_stime, kids.ru_utime + kids.ru_stime)
 """
 
 
+#: The timed processes' environment. ``PYTHONDONTWRITEBYTECODE`` (this container's shell, the
+#: Makefile) leaves an editable install without ``.pyc`` files, so every run would compile the
+#: package (~0.1 s); an installed package has them (pip and colcon compile at install). The
+#: processes therefore keep their bytecode under a cache directory of this run
+#: (``PYTHONPYCACHEPREFIX``), written by the first run; ``--no-bytecode`` times the compiling case.
+_ENV = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+
+
+def _use_bytecode_cache(directory: Path) -> None:
+    _ENV.pop("PYTHONDONTWRITEBYTECODE", None)
+    _ENV["PYTHONPYCACHEPREFIX"] = str(directory)
+
+
 def _cpu(py: str, bag: Path, out: Path, *, plot_process: bool) -> tuple[float, float]:
     """(CPU s of the analyzing process from its start, CPU s of its plot process)."""
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    env = _ENV
     p = subprocess.run(
         [py, "-c", _CPU_CODE, str(bag), str(out), "1" if plot_process else "0"],
         capture_output=True,
@@ -88,7 +101,7 @@ def _cpu(py: str, bag: Path, out: Path, *, plot_process: bool) -> tuple[float, f
 
 
 def _wall(cmd: list[str]) -> float:
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    env = _ENV
     t0 = time.perf_counter()
     p = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=REPO)
     dt = time.perf_counter() - t0
@@ -105,9 +118,12 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3, help="whole-process runs")
     ap.add_argument("--dir", help="work directory (default: a temporary one)")
     ap.add_argument("--reuse", action="store_true", help="keep the bags already in --dir (same options)")
+    ap.add_argument("--no-bytecode", action="store_true", help="time processes that compile the package at every start")
     args = ap.parse_args()
 
     work = Path(args.dir or tempfile.mkdtemp(prefix="bench_analyze_"))
+    if not args.no_bytecode:
+        _use_bytecode_cache(work / "pycache")
     bag = work / "bench_bag"
     out = work / "bench_bag_analysis"
     t0 = time.perf_counter()
@@ -134,9 +150,11 @@ def main() -> None:
     print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())} ({os.cpu_count()} CPUs)")
     py = sys.executable
     cmd = [py, "-m", "wheelrail_monitor", "analyze", str(bag), "--out", str(out), "--force"]
+    _wall(cmd)  # first run: the page cache and (unless --no-bytecode) the bytecode cache
     walls = [_wall(cmd) for _ in range(args.repeat)]
     best, med = min(walls), statistics.median(walls)
-    print(f"\nwhole process: {' '.join(cmd[1:])}")
+    bytecode = "compiled at every start" if args.no_bytecode else "cached, as installed"
+    print(f"\nwhole process: {' '.join(cmd[1:])} (after one untimed run; bytecode {bytecode})")
     print(f"  wall {', '.join(f'{w:.3f}' for w in walls)} s -> best {best:.3f} s, median {med:.3f} s")
     print(
         f"  simulated seconds per wall second: {args.duration / best:.0f}x (best), "
@@ -180,16 +198,9 @@ def main() -> None:
 
     # 2. where the time goes
     start_py = min(_wall([py, "-c", "pass"]) for _ in range(3))
-    imports = min(
-        _wall(
-            [
-                py,
-                "-c",
-                "import numpy, mcap.reader, zstandard, matplotlib; matplotlib.use('Agg'); "
-                "import matplotlib.pyplot; import wheelrail_monitor.app.analyze, wheelrail_monitor.estimator.pipeline",
-            ]
-        )
-        for _ in range(3)
+    imports = min(_wall([py, "-c", "import wheelrail_monitor.app.analyze"]) for _ in range(3))
+    child_imports = min(
+        _wall([py, "-c", "import numpy, matplotlib.figure, matplotlib.backends.backend_agg"]) for _ in range(3)
     )
     runs = [
         analyze(bag, out, force=True, stream=open(os.devnull, "w"), plot_process=False) for _ in range(args.repeat + 1)
@@ -247,7 +258,8 @@ def main() -> None:
 
     print(f"\nwhere the time goes ({n} IMU samples, {len(res.t)} estimates; x = simulated s per wall s):")
     line("python start-up (python -c pass)", start_py)
-    line("start-up + imports (numpy, mcap, mpl, pkg)", imports)
+    line("start-up + imports of the main process", imports, "(wheelrail_monitor.app.analyze)")
+    line("start-up + imports of the plot child", child_imports, "(numpy, matplotlib; beside the main process)")
     line("read: load_bag_arrays (fast path)", tm["read"], f"{tm['read'] / n_msgs * 1e9:.0f} ns/message in bag")
     line("estimate: estimate_batch (all runs)", tm["estimate"], f"{tm['estimate'] / n * 1e6:.2f} us/IMU sample")
     line("  of which filter design (new KalmanBank)", t_design, "per speed cell met")
@@ -255,6 +267,7 @@ def main() -> None:
     line("  of which windowed_rms", t_rms)
     line("  of which load_fis (YAML)", t_loadfis)
     line("  of which FuzzyEngine.evaluate_batch", t_fis, f"{t_fis / len(r) * 1e6:.1f} us/estimate")
+    line("at-limit estimator (limit_batch)", tm["limit"])
     line("csv", tm["csv"])
     line("plot (matplotlib Agg, PNG; in-process, warm)", tm["plot"])
     print("reading alternatives, for comparison:")

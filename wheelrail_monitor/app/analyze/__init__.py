@@ -267,8 +267,6 @@ def analyze(
         live = a.live_at(t, 0.5 / cfg.output_rate) if a.has_live else None
         est_valid = np.where(res.valid, res.adhesion, np.nan)
         segs = segments(a, t, est_valid, truth) if truth is not None else ()
-        text = summary_text(a, t, res.adhesion, res.valid, truth, live, segs, gaps, cfg.output_rate)
-        text += "\n" + limit_summary(a, lim, segs, cfg.output_rate)
         lcols = lim.at(t, cfg.output_rate)
         try:
             out.mkdir(parents=True, exist_ok=True)
@@ -298,7 +296,9 @@ def analyze(
             force=force,
         )
         if worker is not None:
-            worker.send(**plot_args)  # the child draws while this process writes the CSV
+            worker.send(**plot_args)  # the child draws while this process writes the summary and the CSV
+        text = summary_text(a, t, res.adhesion, res.valid, truth, live, segs, gaps, cfg.output_rate)
+        text += "\n" + limit_summary(a, lim, segs, cfg.output_rate)
         write_csv(csv_path, cols, force=force)
         c3 = time.perf_counter()
         timings["csv"] = c3 - c2
