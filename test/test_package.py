@@ -34,7 +34,7 @@ def test_package_xml_is_format3_ament_python() -> None:
 
 
 #: rosdep keys of the Python packages whose key is not ``python3-<module>``.
-ROSDEP_KEYS = {"skfuzzy": "python3-skfuzzy-pip", "mcap": "python3-mcap-pip"}
+ROSDEP_KEYS = {"skfuzzy": "python3-skfuzzy-pip", "mcap": "python3-mcap-pip", "PIL": "python3-pil"}
 
 
 def _rosdep_key(module: str) -> str:
