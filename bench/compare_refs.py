@@ -5,7 +5,7 @@ each benchmark once for it and once for the working tree, alternately, on the sa
 and virtual environment (``PYTHONPATH`` puts the exported package first; node processes inherit
 it). Prints the figure lines of each run next to each other.
 
-    .venv/bin/python bench/compare_refs.py [--base 16b9d9e] [--only pipeline fis analyze graph]
+    .venv/bin/python bench/compare_refs.py [--base 16b9d9e] [--only pipeline fis analyze fleet graph]
 """
 
 from __future__ import annotations
@@ -31,6 +31,11 @@ BENCHES: dict[str, tuple[str, list[str], str]] = {
         ["--duration", "600", "--repeat", "3"],
         r"simulated seconds per wall second|best .* s|cpu",
     ),
+    "fleet": (
+        "bench/bench_fleet.py",
+        ["--bags", "16", "--duration", "600", "--repeat", "2"],
+        r"speed-up|worker CPU per bag|^\s+[12]\s+\d|control",
+    ),
     "graph": (
         "bench/bench_graph.py",
         ["--rates", "1000", "--duration", "30", "--no-probes"],
@@ -48,8 +53,12 @@ def export(ref: str, into: Path) -> Path:
     return into / "tree"
 
 
-def run(tree: Path, script: str, args: list[str]) -> tuple[str, float]:
+def run(tree: Path, script: str, args: list[str], cache: Path) -> tuple[str, float]:
+    """One benchmark of ``tree``; its processes keep their bytecode under ``cache`` (as an
+    installed package has it; this container sets ``PYTHONDONTWRITEBYTECODE``)."""
     env = dict(os.environ, PYTHONPATH=str(tree), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    env["PYTHONPYCACHEPREFIX"] = str(cache)
     env.setdefault("ROS_DOMAIN_ID", "97")
     t = time.perf_counter()
     proc = subprocess.run(
@@ -76,7 +85,7 @@ def main() -> int:
                 if not (tree / script).is_file():
                     print(f"--- {label}: {script} missing")
                     continue
-                out, wall = run(tree, script, bargs)
+                out, wall = run(tree, script, bargs, Path(tmp) / f"pycache-{label.split()[0]}")
                 print(f"--- {label} ({wall:.0f} s)")
                 for line in out.splitlines():
                     if re.search(pattern, line):
