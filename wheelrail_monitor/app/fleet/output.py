@@ -141,9 +141,10 @@ def write_geojson(path: Path, outcomes: Sequence[BagOutcome], *, force: bool) ->
                 "at_limit": e.at_limit,
             }
             feats.append({"type": "Feature", "geometry": geom, "properties": props})
-    with _open(path, force) as fh:
-        json.dump({"type": "FeatureCollection", "features": feats}, fh, indent=1)
-        fh.write("\n")
+    with _open(path, force) as fh:  # a feature per line (json's C encoder; indent= would use the Python one)
+        fh.write('{"type": "FeatureCollection", "features": [\n')
+        fh.write(",\n".join(json.dumps(f) for f in feats))
+        fh.write("\n]}\n")
     return len(feats)
 
 
