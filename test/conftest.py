@@ -35,10 +35,16 @@ def next_domain_id() -> int:
 
 @pytest.fixture
 def ros_domain(monkeypatch: pytest.MonkeyPatch) -> Iterator[int]:
-    """Set a test-specific ``ROS_DOMAIN_ID`` (and LOCALHOST discovery) for this test."""
+    """Set a test-specific ``ROS_DOMAIN_ID`` (and LOCALHOST discovery) for this test.
+
+    Every test has a domain of its own, so a ``run`` it starts gives discovery 0.5 s instead of
+    the 3 s a shared domain needs (``WHEELRAIL_DISCOVERY_WAIT``); the tests of the refusal of a
+    second graph delete the variable and use the default.
+    """
     dom = next_domain_id()
     monkeypatch.setenv("ROS_DOMAIN_ID", str(dom))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.setenv("WHEELRAIL_DISCOVERY_WAIT", "0.5")
     yield dom
 
 

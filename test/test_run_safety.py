@@ -242,7 +242,10 @@ def test_foreign_publishers_are_told_apart_from_the_graphs_own() -> None:
 
 
 @pytest.mark.graph
-def test_a_second_graph_on_the_domain_is_refused_and_the_first_goes_on(tmp_path: Path, ros_domain: int) -> None:
+def test_a_second_graph_on_the_domain_is_refused_and_the_first_goes_on(
+    tmp_path: Path, ros_domain: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.delenv("WHEELRAIL_DISCOVERY_WAIT")  # the default wait, which a shared domain has
     first = Run(["--curve", "C_A", "--duration", "40"], tmp_path)
     try:
         first.wait_for_clock()
@@ -293,3 +296,31 @@ def test_a_foreign_publisher_appearing_mid_run_ends_the_run_with_an_error(
     assert f"ROS_DOMAIN_ID={ros_domain}" in errors[0] and REMEDY in errors[0], errors[0]
     assert (f"'{name}' on /wheelset/imu" if name != "wheelset_sim" else "2 publishers named") in errors[0], errors[0]
     assert "Traceback" not in err
+
+
+@pytest.mark.parametrize(("text", "expected"), [(None, 3.0), ("", 3.0), ("1.25", 1.25), ("0", 0.0), ("60", 60.0)])
+def test_discovery_wait_from_the_environment(
+    monkeypatch: pytest.MonkeyPatch, text: str | None, expected: float
+) -> None:
+    from wheelrail_monitor.app.run.domain import DISCOVERY_WAIT_ENV, discovery_wait
+
+    if text is None:
+        monkeypatch.delenv(DISCOVERY_WAIT_ENV, raising=False)
+    else:
+        monkeypatch.setenv(DISCOVERY_WAIT_ENV, text)
+    assert discovery_wait() == expected
+
+
+@pytest.mark.parametrize("text", ["abc", "-1", "61", "nan", "inf"])
+def test_a_bad_discovery_wait_is_one_line(ros_domain: int, monkeypatch: pytest.MonkeyPatch, text: str) -> None:
+    from wheelrail_monitor.app.run.domain import discovery_wait
+    from wheelrail_monitor.errors import ConfigError
+
+    monkeypatch.setenv("WHEELRAIL_DISCOVERY_WAIT", text)
+    with pytest.raises(ConfigError, match="WHEELRAIL_DISCOVERY_WAIT"):
+        discovery_wait()
+    if text == "abc":  # the command line: exit 2, one line, nothing started
+        p = run_cli(["--curve", "C_A", "--duration", "2"])
+        lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+        assert p.returncode == 2 and len(lines) == 1, p.stderr
+        assert "WHEELRAIL_DISCOVERY_WAIT='abc'" in lines[0], lines[0]

@@ -9,6 +9,7 @@ with an ERROR naming the remedy. ``docs/failure.md`` ("Two graphs on one domain"
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -20,7 +21,7 @@ from rclpy.node import Node
 from wheelrail_monitor.app.run.plan import REPLAY_TOPICS
 from wheelrail_monitor.app.run.view import VIEW_NODE
 from wheelrail_monitor.bag.cli import PLAYER_NODE
-from wheelrail_monitor.errors import GraphError
+from wheelrail_monitor.errors import ConfigError, GraphError
 from wheelrail_monitor.interface import (
     CLOCK,
     NODES,
@@ -31,6 +32,8 @@ from wheelrail_monitor.ros.context import private_context
 __all__ = [
     "REMEDY",
     "DISCOVERY_WAIT",
+    "DISCOVERY_WAIT_ENV",
+    "discovery_wait",
     "GRAPH_NODE_NAMES",
     "PROBE_NODE",
     "UNKNOWN_NODE",
@@ -46,8 +49,36 @@ __all__ = [
 #: What the user can do about a second graph.
 REMEDY = "stop it or set another ROS_DOMAIN_ID"
 #: Wall seconds of discovery :class:`DomainProbe` gives the domain (from joining it; the time
-#: ``run`` spends checking its nodes counts): a graph there is seen after 0.1-0.8 s when idle.
-DISCOVERY_WAIT = 1.5
+#: ``run`` spends checking its nodes counts). A running graph is seen after 0.1-0.5 s in most
+#: joins, but after 1.3-2.1 s in 4 of 30 measured here (Fast DDS's later announcements: a lost
+#: first exchange), which the former 1.5 s missed: the second graph then started and the mid-run
+#: watch ended it, and the first one, with an error. 3 s covers the measured tail with margin.
+DISCOVERY_WAIT = 3.0
+#: Environment variable overriding :data:`DISCOVERY_WAIT` [s] (0-60): a CI or a test suite whose
+#: every graph has a domain of its own may shorten it; the default is what a shared domain needs.
+DISCOVERY_WAIT_ENV = "WHEELRAIL_DISCOVERY_WAIT"
+
+
+def discovery_wait() -> float:
+    """The discovery wait [s]: ``$WHEELRAIL_DISCOVERY_WAIT`` if set, else :data:`DISCOVERY_WAIT`.
+
+    Raises
+    ------
+    ConfigError
+        The variable is not a number in 0..60.
+    """
+    text = os.environ.get(DISCOVERY_WAIT_ENV, "").strip()
+    if not text:
+        return DISCOVERY_WAIT
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0.0 <= value <= 60.0:
+        raise ConfigError(f"{DISCOVERY_WAIT_ENV}={text!r}: want a number of seconds in 0..60")
+    return value
+
+
 #: Seconds :class:`DomainProbe` looks on once it has seen something (the node names of
 #: endpoints come a moment after the endpoints).
 _SETTLE = 0.3
@@ -140,9 +171,9 @@ class DomainProbe:
     ``echo``, a ``record``) are welcome.
     """
 
-    def __init__(self, domain_id: int, *, wait: float = DISCOVERY_WAIT) -> None:
+    def __init__(self, domain_id: int, *, wait: float | None = None) -> None:
         self.domain_id = domain_id
-        self.wait = wait
+        self.wait = discovery_wait() if wait is None else wait
         self._stack = ExitStack()
         self._node: Node | None = None
         self._t0 = 0.0
@@ -196,7 +227,7 @@ class DomainProbe:
             raise GraphError(f"another graph publishes on this graph's topics on ROS_DOMAIN_ID={d} ({shown}); {REMEDY}")
 
 
-def check_domain_free(domain_id: int, *, wait: float = DISCOVERY_WAIT) -> None:
+def check_domain_free(domain_id: int, *, wait: float | None = None) -> None:
     """Refuse to start a graph on a domain where one is running already (:class:`DomainProbe`).
 
     Raises
