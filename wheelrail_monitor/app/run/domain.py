@@ -51,8 +51,9 @@ REMEDY = "stop it or set another ROS_DOMAIN_ID"
 #: Wall seconds of discovery :class:`DomainProbe` gives the domain (from joining it; the time
 #: ``run`` spends checking its nodes counts). A running graph is seen after 0.1-0.5 s in most
 #: joins, but after 1.3-2.1 s in 4 of 30 measured here (Fast DDS's later announcements: a lost
-#: first exchange), which the former 1.5 s missed: the second graph then started and the mid-run
-#: watch ended it, and the first one, with an error. 3 s covers the measured tail with margin.
+#: first exchange), which the former 1.5 s missed: the second graph then started, published for
+#: a moment beside the first and was ended by the mid-run watch (exit 1). 3 s covers the
+#: measured tail with margin.
 DISCOVERY_WAIT = 3.0
 #: Environment variable overriding :data:`DISCOVERY_WAIT` [s] (0-60): a CI or a test suite whose
 #: every graph has a domain of its own may shorten it; the default is what a shared domain needs.
