@@ -441,6 +441,19 @@ class GraphNode(Node):
 
         return apply
 
+    def declare_diagnostics_period(self) -> float:
+        """Declare ``diagnostics_period`` (seconds between the node's ``/diagnostics``, 0.1-60,
+        default 1, settable at run time: applied to the timer in ``_diag_timer``); returns it."""
+        period: float = self.params.float_(
+            "diagnostics_period",
+            1.0,
+            "seconds between diagnostics",
+            0.1,
+            60.0,
+            on_set=self.period_setter("diag_period", "_diag_timer"),
+        )
+        return period
+
     def status_name(self, task: str) -> str:
         """The diagnostic status name of one of this node's tasks, ``"<node name>: <task>"``
         (the node's name as it runs: a ``-r __node:=x`` rename shows)."""

@@ -208,14 +208,7 @@ class FisEstimatorNode(GraphNode):
             60.0,
             on_set=self.setter("error_after"),
         )
-        self.diag_period = P.float_(
-            "diagnostics_period",
-            1.0,
-            "seconds between diagnostics",
-            0.1,
-            60.0,
-            on_set=self.period_setter("diag_period", "_diag_timer"),
-        )
+        self.diag_period = self.declare_diagnostics_period()
         self.estimator = P.str_(
             "estimator", "limit", "what /adhesion/estimate carries: limit (at the adhesion limit) or fis", ESTIMATORS
         )

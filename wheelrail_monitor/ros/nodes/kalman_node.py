@@ -138,14 +138,7 @@ class KalmanBankNode(GraphNode):
             60.0,
             on_set=self.setter("gap_reset"),
         )
-        self.diag_period = P.float_(
-            "diagnostics_period",
-            1.0,
-            "seconds between diagnostics",
-            0.1,
-            60.0,
-            on_set=self.period_setter("diag_period", "_diag_timer"),
-        )
+        self.diag_period = self.declare_diagnostics_period()
         try:
             self.bank = self._bank(P, rate)
         except ValueError as exc:  # an unknown design curve, fewer than two filters, ...

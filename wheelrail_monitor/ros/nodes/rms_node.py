@@ -72,14 +72,7 @@ class ResidualRmsNode(GraphNode):
         self.bad_messages = 0
         self._bad_reported = 0
         self.published = 0
-        self.diag_period = P.float_(
-            "diagnostics_period",
-            1.0,
-            "seconds between diagnostics",
-            0.1,
-            60.0,
-            on_set=self.period_setter("diag_period", "_diag_timer"),
-        )
+        self.diag_period = self.declare_diagnostics_period()
         self._diag_timer = self.create_timer(self.diag_period, self.report, clock=steady_clock())
         self.watch_links(inputs=[self.sub], outputs=[self.pub])
 
