@@ -19,6 +19,7 @@ from geometry_msgs.msg import TwistStamped, WrenchStamped
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Float64, String
+from test_limit import REALISTIC_SCENARIO
 
 from wheelrail_monitor.app.analyze import analyze
 from wheelrail_monitor.app.analyze.limit_inputs import read_limit_inputs
@@ -38,31 +39,16 @@ from wheelrail_monitor.interface import (
 from wheelrail_monitor.plant.scenario import scenario_from_mapping
 from wheelrail_monitor.plant.wheelset_params import load_params
 
-SCENARIO = {
-    "duration": 9.0,
-    "speed": 30.0,
-    "seed": 21,
-    "segments": [{"start": 0.0, "curve": "C_A"}, {"start": 4.5, "curve": "C_C"}],
-    "demand": [
-        {"start": 0.0, "traction": 0.6},
-        {"start": 2.5, "coast": True},
-        {"start": 5.0, "traction": 0.3},
-        {"start": 7.0, "brake": 0.4},
-    ],
-    "vehicle": {"axle_load_factor": 1.12},
-    "sensors": {"torque_gain": 1.02, "speed_gain": 0.99, "axle_load_topic": True},
-}
-
 
 def ns(t: float) -> int:
     return int(round(t * 1e9))
 
 
 def write_bag(path: Path, *, modes: bool = True) -> LockstepResult:
-    """The lockstep run of SCENARIO as the graph would record it; returns the run."""
+    """The lockstep run of REALISTIC_SCENARIO as the graph would record it; returns the run."""
     samples: list = []
-    res = run_lockstep(load_params(), scenario_from_mapping(SCENARIO), samples=samples)
-    load = load_params().axle_load * SCENARIO["vehicle"]["axle_load_factor"]  # type: ignore[index]
+    res = run_lockstep(load_params(), scenario_from_mapping(REALISTIC_SCENARIO), samples=samples)
+    load = load_params().axle_load * REALISTIC_SCENARIO["vehicle"]["axle_load_factor"]  # type: ignore[index]
     imu, js, tw, wr = Imu(), JointState(), TwistStamped(), WrenchStamped()
     imu.header.frame_id = "wheelset_imu"
     js.name = ["wheel_right", "wheel_left"]

@@ -28,6 +28,22 @@ from wheelrail_monitor.plant.wheelset_params import load_params
 
 P = load_params()
 RATE = 200.0
+#: A realistic drive (traction, coasting, braking on two rails, sensor errors, a measured axle
+#: load); test_analyze_limit records it as a bag.
+REALISTIC_SCENARIO: dict[str, object] = {
+    "duration": 9.0,
+    "speed": 30.0,
+    "seed": 21,
+    "segments": [{"start": 0.0, "curve": "C_A"}, {"start": 4.5, "curve": "C_C"}],
+    "demand": [
+        {"start": 0.0, "traction": 0.6},
+        {"start": 2.5, "coast": True},
+        {"start": 5.0, "traction": 0.3},
+        {"start": 7.0, "brake": 0.4},
+    ],
+    "vehicle": {"axle_load_factor": 1.12},
+    "sensors": {"torque_gain": 1.02, "speed_gain": 0.99, "axle_load_topic": True},
+}
 W, R0, INERTIA = P.axle_load, P.r0, P.I_R + P.I_L
 
 
@@ -528,22 +544,8 @@ def test_limit_batch_equals_the_lockstep_run() -> None:
     from wheelrail_monitor.estimator.pipeline import run_lockstep
     from wheelrail_monitor.plant.scenario import scenario_from_mapping
 
-    scenario = {
-        "duration": 9.0,
-        "speed": 30.0,
-        "seed": 21,
-        "segments": [{"start": 0.0, "curve": "C_A"}, {"start": 4.5, "curve": "C_C"}],
-        "demand": [
-            {"start": 0.0, "traction": 0.6},
-            {"start": 2.5, "coast": True},
-            {"start": 5.0, "traction": 0.3},
-            {"start": 7.0, "brake": 0.4},
-        ],
-        "vehicle": {"axle_load_factor": 1.12},
-        "sensors": {"torque_gain": 1.02, "speed_gain": 0.99, "axle_load_topic": True},
-    }
     samples: list = []
-    res = run_lockstep(P, scenario_from_mapping(scenario), samples=samples)
+    res = run_lockstep(P, scenario_from_mapping(REALISTIC_SCENARIO), samples=samples)
     assert res.limit is not None
     s = [x for x, _ in samples]
     got = limit_batch(
