@@ -14,7 +14,7 @@ import os
 import threading
 import zlib
 from collections import deque
-from collections.abc import Callable, Collection, Mapping, Sequence
+from collections.abc import Callable, Collection, Generator, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from io import BytesIO
@@ -363,6 +363,26 @@ def _load_chunk(fd: int, cidx: Any, path: Path) -> tuple[bytes, bytes]:
         ) from None
 
 
+def _loaded(fd: int, chunks: Sequence[Any], path: Path, threads: int) -> Generator[tuple[bytes, bytes], None, None]:
+    """:func:`_load_chunk` of each of ``chunks``, in order: read ahead by ``threads`` threads
+    (:data:`READ_AHEAD` chunks in flight), or in the calling thread for 0. Closing the iterator
+    early (an error of the caller) cancels what has not started and waits for what has."""
+    if not threads:
+        for cidx in chunks:
+            yield _load_chunk(fd, cidx, path)
+        return
+    with ThreadPoolExecutor(threads) as pool:
+        ahead: deque[Future[tuple[bytes, bytes]]] = deque()
+        try:
+            for i in range(len(chunks)):
+                while len(ahead) < READ_AHEAD and i + len(ahead) < len(chunks):
+                    ahead.append(pool.submit(_load_chunk, fd, chunks[i + len(ahead)], path))
+                yield ahead.popleft().result()
+        finally:
+            for f in ahead:
+                f.cancel()
+
+
 def _slots(buf: NDArray[np.uint8], offs: I64, key: I64) -> Slots:
     """The Message records at ``offs`` of ``buf``."""
     rec = _gather(buf, offs, _MESSAGE_RECORD)
@@ -417,37 +437,27 @@ def _scan_file(
         bufs, base = [], 0
 
     fd = os.open(path, os.O_RDONLY)
+    loaded = _loaded(fd, chunks, path, threads)
     try:
-        with ThreadPoolExecutor(max(1, threads)) as pool:
-            ahead: deque[Future[tuple[bytes, bytes]]] = deque()
-            nxt = 0
-            for ci, cidx in enumerate(chunks):
-                while threads and nxt < len(chunks) and len(ahead) < READ_AHEAD:
-                    ahead.append(pool.submit(_load_chunk, fd, chunks[nxt], path))
-                    nxt += 1
-                if ci % 16 == 0:
-                    progress(ci / len(chunks))
-                try:
-                    raw, records = ahead.popleft().result() if threads else _load_chunk(fd, cidx, path)
-                except BaseException:
-                    for f in ahead:
-                        f.cancel()
-                    raise
-                for cid in cidx.message_index_offsets:
-                    if cid not in chan:
-                        continue
-                    offs = _index_offsets(raw, cidx.message_index_offsets[cid] - cidx.chunk_start_offset)
-                    if len(offs) == 0:
-                        continue
-                    if offs.max() + RECORD_PREFIX.itemsize + MESSAGE.itemsize > len(records):
-                        raise NotColumnar("message index points beyond the chunk")
-                    found[chan[cid]].append((base + offs, file_key + (ci << KEY_CHUNK_SHIFT) + offs))
-                bufs.append(records)
-                base += len(records)
-                if base >= BATCH_BYTES:
-                    flush()
-            flush()
+        for ci, (cidx, (raw, records)) in enumerate(zip(chunks, loaded, strict=True)):
+            if ci % 16 == 0:
+                progress(ci / len(chunks))
+            for cid in cidx.message_index_offsets:
+                if cid not in chan:
+                    continue
+                offs = _index_offsets(raw, cidx.message_index_offsets[cid] - cidx.chunk_start_offset)
+                if len(offs) == 0:
+                    continue
+                if offs.max() + RECORD_PREFIX.itemsize + MESSAGE.itemsize > len(records):
+                    raise NotColumnar("message index points beyond the chunk")
+                found[chan[cid]].append((base + offs, file_key + (ci << KEY_CHUNK_SHIFT) + offs))
+            bufs.append(records)
+            base += len(records)
+            if base >= BATCH_BYTES:
+                flush()
+        flush()
     finally:
+        loaded.close()  # the read-ahead threads are done with fd before it is closed
         os.close(fd)
     progress(1.0)
 
