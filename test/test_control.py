@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from wheelrail_monitor.control import Mode, PiTuning, TractionController
 from wheelrail_monitor.errors import ConfigError
 from wheelrail_monitor.plant.creep import BUILTIN_PEAKS, CreepCurve, builtin_curves, curve_from_peak
-from wheelrail_monitor.plant.scenario import Scenario, Segment, scenario_from_mapping
+from wheelrail_monitor.plant.scenario import Scenario, Segment, VehicleTruth, scenario_from_mapping
 from wheelrail_monitor.plant.simulate import Sample, Simulator
 from wheelrail_monitor.plant.wheelset_params import load_params
 
@@ -100,3 +102,53 @@ def test_tuning_validation(bad: dict) -> None:
         PiTuning(**bad)
     with pytest.raises(ConfigError):
         PiTuning(**bad)
+
+
+def restarted(
+    name: str, radius: float, hold: float, *, at_rest: bool, t_kill: float = 4.0
+) -> tuple[list[Sample], TractionController]:
+    """A controller killed at ``t_kill`` at the peak: its last torque stays on the wheelset for
+    ``hold`` s, then a fresh controller (``reset(at_rest=...)``) takes over for 6 s."""
+    p = load_params()
+    sc = replace(
+        one_curve(builtin_curves()[name], 30.0, duration=t_kill + hold + 6.0),
+        vehicle=VehicleTruth(wheel_radius_factor=radius),
+    )
+    sim = Simulator(p, sc)
+    ctl = TractionController(p)
+    torque, samples = 0.0, []
+    for _ in range(int(round(sc.duration / sim.dt))):
+        s = sim.step(torque)
+        samples.append(s)
+        if s.t >= t_kill + hold and s.t - sim.dt < t_kill + hold:
+            ctl = TractionController(p)
+            ctl.reset(at_rest=at_rest)
+        if s.t < t_kill or s.t >= t_kill + hold:
+            torque = ctl.update(s.t, s.omega_R, s.omega_L, s.speed)
+    return samples, ctl
+
+
+@pytest.mark.parametrize("hold", [0.5, 2.0])
+@pytest.mark.parametrize("radius", [1.0, 0.99, 1.01])
+@pytest.mark.parametrize("name", ["C_A", "C_B", "C_F", "C_H"])
+def test_a_controller_joining_a_running_drive_finds_the_peak_again(name: str, radius: float, hold: float) -> None:
+    """Restarted while the wheelset carries the dead controller's torque (up to the peak's
+    creepage, more after ``hold`` s uncontrolled): not calibrated from that first sample but
+    once the torque is off, it is in saturation again within 4 s of taking over, with or
+    without a worn wheel's creepage offset."""
+    c = builtin_curves()[name]
+    samples, ctl = restarted(name, radius, hold, at_rest=False)
+    took_over = 4.0 + hold
+    # calibrated once the torque was off: the worn wheel's creepage, not the peak's (C_B: 5 %)
+    assert ctl.offset == pytest.approx(1 / radius - 1, abs=5e-4)
+    t = settle_time([s for s in samples if s.t >= took_over], c, t0=took_over)
+    assert t is not None and t <= 4.0, f"{name}, radius x{radius}, {hold} s uncontrolled: settle {t}"
+    assert ctl.mode is Mode.HOLD
+
+
+def test_a_first_sample_under_torque_taken_as_at_rest_moves_the_hold_below_the_peak() -> None:
+    """Why ``at_rest=False`` exists: the old restart took C_B's peak creepage for the offset."""
+    c = builtin_curves()["C_B"]
+    samples, ctl = restarted("C_B", 1.0, 0.5, at_rest=True)
+    assert ctl.offset == pytest.approx(c.peak_creep, rel=0.1)
+    assert np.mean([s.adhesion_used for s in samples[-200:]]) < 0.9 * c.peak_adhesion

@@ -182,9 +182,13 @@ def test_killed_nodes_are_restarted_and_the_bag_keeps_everything(
         assert len(after) > 1, f"no estimate in the bag after {name} was killed"
         outages[name] = round(float(np.max(np.diff(after[after < at + 10.0]))), 2)
     print("longest pause of the estimate after each kill [s, simulated time at speedup 1]:", outages)
+    kills = {n: round(at, 2) for n, (_, at) in killed.items()}
+    each_second = [round(float(v), 3) for v in est[np.searchsorted(t, np.arange(1.0, t[-1], 1.0))]]
     # the estimate is right again at the end: the restarted nodes work as before
     tail = est[t > DURATION - 1.5]
-    assert len(tail) > 10 and np.all(np.abs(tail - 0.20) < 0.02)
+    assert len(tail) > 10 and np.all(np.abs(tail - 0.20) < 0.02), (
+        f"killed at {kills}; estimate each second {each_second}"
+    )
 
 
 def test_restart_never_reports_the_death_and_exits_1(tmp_path: Path, ros_domain: int) -> None:

@@ -74,9 +74,13 @@ def test_kalman_node_matches_the_core_and_rejects_bad_samples(rig: Callable[...,
     assert node.rejected["imu: stamp not increasing (duplicate or out of order)"] == 1
 
 
-def test_traction_node_is_the_core_controller(rig: Callable[..., Rig]) -> None:
+@pytest.mark.parametrize(("t0", "creep"), [(0.0, 0.001), (12.0, 0.05)])
+def test_traction_node_is_the_core_controller(rig: Callable[..., Rig], t0: float, creep: float) -> None:
+    """From the drive's start (t = 0) the first sample's creepage is the zero-torque offset; a
+    first request later than that (a restarted node joining a running drive, here at C_B's
+    peak creepage) is ``reset(at_rest=False)``: the offset is not taken from it."""
     r = rig()
-    r.add(TractionPiNode(context=r.ctx))
+    node = r.add(TractionPiNode(context=r.ctx))
     torques: list[tuple[float, float]] = []
     r.tester.create_subscription(
         WrenchStamped,
@@ -88,10 +92,11 @@ def test_traction_node_is_the_core_controller(rig: Callable[..., Rig]) -> None:
     pv = r.tester.create_publisher(TwistStamped, "/vehicle/speed", QOS["control"])
     assert r.spin_until(lambda: pj.get_subscription_count() > 0 and pv.get_subscription_count() > 0)
     ctl = TractionController(load_params())
+    ctl.reset(at_rest=t0 == 0.0)
     expect = []
     for k in range(20):
-        t = 0.005 * k
-        w = 30.0 / 0.46 * (1.0 + 0.001 * k)
+        t = t0 + 0.005 * k
+        w = 30.0 / 0.46 * (1.0 + creep + 0.001 * k)
         js = JointState()
         js.header.stamp = float_to_stamp(t)
         js.name = ["wheel_left", "wheel_right"]  # order does not matter, names do
@@ -101,6 +106,7 @@ def test_traction_node_is_the_core_controller(rig: Callable[..., Rig]) -> None:
         expect.append(ctl.update(t, w, w, 30.0))
         r.spin_until(functools.partial(lambda n: len(torques) > n, k), timeout=2.0)
     assert [x[1] for x in torques] == pytest.approx(expect, rel=1e-12, abs=1e-9)
+    assert node.ctl.offset == (pytest.approx(creep, rel=1e-9) if t0 == 0.0 else 0.0)
 
 
 def test_fis_node_estimates_and_reports_stale(rig: Callable[..., Rig]) -> None:

@@ -18,7 +18,7 @@ from enum import Enum
 from wheelrail_monitor.errors import ConfigError
 from wheelrail_monitor.plant.wheelset_params import WheelsetParams
 
-__all__ = ["PiTuning", "TractionController", "Mode", "OFFSET_RESOLUTION", "OFFSET_MAX"]
+__all__ = ["PiTuning", "TractionController", "Mode", "OFFSET_RESOLUTION", "OFFSET_MAX", "IDLE_ADHESION"]
 
 #: A zero-torque creepage smaller than this (0.01 %) is taken as 0 [-]: below what speed and radius
 #: are known to, and it keeps an error-free run exactly what it was (in floating point
@@ -27,6 +27,11 @@ __all__ = ["PiTuning", "TractionController", "Mode", "OFFSET_RESOLUTION", "OFFSE
 OFFSET_RESOLUTION: float = 1e-4
 #: Largest zero-torque creepage offset believed [-] (a 5 % speed or radius error is a fault).
 OFFSET_MAX: float = 0.1
+
+#: Observed adhesion below which a wheelset without torque is taken to roll freely, its creepage
+#: the zero-torque creepage (what a controller joining a running drive calibrates,
+#: :meth:`TractionController.reset`) [-].
+IDLE_ADHESION: float = 0.005
 
 
 class Mode(Enum):
@@ -166,8 +171,24 @@ class TractionController:
         self.tuning = tuning or PiTuning()
         self.reset()
 
-    def reset(self) -> None:
-        """Back to the initial state (no torque, SEEK from zero creepage)."""
+    def reset(self, *, at_rest: bool = True) -> None:
+        """Back to the initial state (no torque, SEEK from zero creepage).
+
+        Parameters
+        ----------
+        at_rest : bool, keyword-only
+            Whether the next sample is taken with no torque on the wheelset (the drive's start),
+            so that its creepage is the zero-torque creepage (:attr:`offset`). ``False`` for a
+            controller that joins a running drive (restarted while the wheelset carries a
+            torque it does not know): the creepage then is mostly the torque's. Such a
+            controller first takes the torque off and calibrates the offset once the wheelset
+            rolls freely (:meth:`_join`, a fraction of a second), then seeks (section 9 of
+            ``docs/model.md``). Taken for the offset, the creepage at the adhesion peak would
+            move the seeker's zero there and the hold below the peak (C_B: 0.168 instead of
+            0.20); an offset left at 0 would put a worn wheel's operating point off the peak
+            (C_C with a 2 % radius error: 88 %) or, in back-off, hold the torque at 0.
+        """
+        self.at_rest = at_rest
         self.mode = Mode.SEEK
         self.torque = 0.0
         self.s_ref = 0.0
@@ -194,6 +215,8 @@ class TractionController:
         self._sigma = 1.0
         self._bound = False
         self._zero_since: float | None = None
+        self._idle_since: float | None = None
+        self._joining = not at_rest
 
     @property
     def status(self) -> str:
@@ -235,7 +258,7 @@ class TractionController:
             self._t, self._w = t, w
             v0 = max(speed, 1.0)
             c0 = (p.r0 * w - v0) / v0
-            if self.torque == 0.0 and math.isfinite(c0):
+            if self.at_rest and self.torque == 0.0 and math.isfinite(c0):
                 self.offset = min(max(c0, -OFFSET_MAX), OFFSET_MAX) if abs(c0) > OFFSET_RESOLUTION else 0.0
             self.demand = demand
             if demand is not None and demand < 0:
@@ -254,6 +277,9 @@ class TractionController:
         self._wdot += a * ((w - self._w) / dt - self._wdot)
         inertia = p.I_R + p.I_L
         self._t, self._w = t, w
+        if self._joining and not self._join(t, dt, creep):
+            self.mu_hat = (self.torque - inertia * self._wdot) / (p.axle_load * p.r0)
+            return self.torque
         if demand is not None and not self._direction(t, dt, demand, creep):
             self.mu_hat = self._sigma * (self.torque - inertia * self._wdot) / (p.axle_load * p.r0)
             self.mu_filt = self.mu_hat
@@ -317,6 +343,30 @@ class TractionController:
             off = self.offset + dt / (k.calibration_tau + dt) * (creep - self.offset)
             self.offset = min(max(off, -OFFSET_MAX), OFFSET_MAX)
         return False
+
+    def _join(self, t: float, dt: float, creep: float) -> bool:
+        """Joined to a running drive (:meth:`reset` ``at_rest=False``): the torque goes to 0 at
+        the cut rate, and once the wheelset has rolled freely for ``calibration_delay`` (no
+        torque, less than :data:`IDLE_ADHESION` observed: a wheel still slowing from a slip
+        creeps by more) its creepage is the zero-torque creepage. Returns whether that is done
+        (the seeker starts from this step)."""
+        if self.torque > 0.0:
+            self.torque = max(self.torque - self.tuning.cut_rate * dt, 0.0)
+        elif self.torque < 0.0:
+            self.torque = min(self.torque + self.tuning.cut_rate * dt, 0.0)
+        mu = (self.torque - (self.p.I_R + self.p.I_L) * self._wdot) / (self.p.axle_load * self.p.r0)
+        if self.torque != 0.0 or not math.isfinite(creep) or abs(mu) > IDLE_ADHESION:
+            self._idle_since = None
+            return False
+        if self._idle_since is None:
+            self._idle_since = t
+            return False
+        if t - self._idle_since < self.tuning.calibration_delay:
+            return False
+        self.offset = min(max(creep, -OFFSET_MAX), OFFSET_MAX) if abs(creep) > OFFSET_RESOLUTION else 0.0
+        self._joining = False
+        self._restart()
+        return True
 
     def _restart(self) -> None:
         """The seeker from the start: SEEK from zero creepage (in its frame), no torque memory."""

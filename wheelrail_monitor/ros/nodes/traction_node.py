@@ -5,7 +5,9 @@ publisher of the driver's demand (``/vehicle/demand``) exists, the demand of tha
 answered with the torque on ``/traction/torque_cmd`` and, stamped, on ``/traction/torque``;
 ``/traction/mode`` says ``<status>:<phase>`` (``traction_limit:hold``, ``coast:seek``, ...) at
 the first answer, on each change and again every second of stamps (a reader started late, or
-restarted, learns the state). Topics and rules: ``docs/ros_interface.md`` ("Nodes").
+restarted, learns the state). A controller whose first request is not the drive's start
+(t = 0: restarted by ``run``) does not take that sample's creepage for the zero-torque creepage
+(:data:`DRIVE_START`). Topics and rules: ``docs/ros_interface.md`` ("Nodes").
 """
 
 from __future__ import annotations
@@ -51,6 +53,11 @@ _TUNING_DOC = {
     "calibration_tau": ("time constant of the creepage-offset calibration [s]", 1e-3, 100.0),
 }
 
+
+#: A first control request stamped later than this [s] is a running drive joined (the node was
+#: restarted): the simulator starts every scenario at t = 0 with no torque, and only then is the
+#: first sample's creepage the zero-torque creepage (``TractionController.reset(at_rest=...)``).
+DRIVE_START = 1e-6
 
 #: ``/traction/mode`` is published again after this many seconds of stamps without a change [s].
 MODE_REPEAT = 1.0
@@ -176,6 +183,14 @@ class TractionPiNode(GraphNode):
             self.skipped += 1
             torque = self.ctl.torque
         else:
+            if self.steps == 0 and t > DRIVE_START:
+                # restarted (or started late): the wheelset carries a torque this controller
+                # does not know, so its creepage is not the zero-torque creepage
+                self.ctl.reset(at_rest=False)
+                self.get_logger().info(
+                    f"joined a running drive at t = {t:.3f} s: the torque goes off until the zero-torque "
+                    "creepage is calibrated, then the peak is sought again"
+                )
             self._t_last = t
             torque = self.ctl.update(t, wR, wL, v, demand)
             self.steps += 1
