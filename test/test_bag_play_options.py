@@ -21,6 +21,7 @@ from std_msgs.msg import Float64
 
 from wheelrail_monitor.bag import BagWriter
 from wheelrail_monitor.cli import build_parser
+from wheelrail_monitor.ros.service import call_idempotent
 
 pytestmark = pytest.mark.graph
 
@@ -188,15 +189,20 @@ def test_start_paused_services_clock_and_qos_override(tmp_path: Path, ros_contex
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.02)
 
+    kinds = {"is_paused": Trigger, "play_next": Trigger, "toggle_paused": Empty, "pause": Empty, "resume": Empty}
+    clients = {name: node.create_client(kind, f"/wheelrail_player/{name}") for name, kind in kinds.items()}
+
     def call(name: str, kind: Any) -> Any:
-        client = node.create_client(kind, f"/wheelrail_player/{name}")
-        assert client.wait_for_service(timeout_sec=30), name
-        fut = client.call_async(kind.Request())
+        assert clients[name].wait_for_service(timeout_sec=30), name
+        fut = clients[name].call_async(kind.Request())
         executor.spin_until_future_complete(fut, timeout_sec=10)
         return fut.result()
 
     try:
-        assert call("is_paused", Trigger).success is True
+        # the first round trip may wait for discovery to match the endpoints: a query may be
+        # sent again (ros.service), the calls that act once may not
+        first = call_idempotent(executor, clients["is_paused"], Trigger.Request(), timeout=30)
+        assert first is not None and first.success is True
         pubs = node.get_publishers_info_by_topic("/x")
         assert pubs and pubs[0].qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
         clock_pubs = node.get_publishers_info_by_topic("/clock")

@@ -20,6 +20,7 @@ import pytest
 import yaml
 
 from wheelrail_monitor.bag import BagReader
+from wheelrail_monitor.ros.service import call_idempotent
 
 pytestmark = pytest.mark.graph
 
@@ -268,7 +269,8 @@ def test_start_paused_then_resume_and_qos_override(tmp_path: Path, publish: Any,
             subs = [i for i in node.get_subscriptions_info_by_topic("/x") if i.node_name == "wheelrail_recorder"]
             time.sleep(0.1)
         assert subs and subs[0].qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
-        assert call(is_paused, Trigger.Request()).success is True
+        first = call_idempotent(executor, is_paused, Trigger.Request(), timeout=30)  # discovery may be slow
+        assert first is not None and first.success is True
         time.sleep(1.5)  # paused: these 150 messages are dropped
         assert call(resume, Empty.Request()) is not None
         assert call(is_paused, Trigger.Request()).success is False

@@ -48,6 +48,7 @@ from wheelrail_monitor.interface import (
     diagnostic_name,
 )
 from wheelrail_monitor.ros.node import make_executor
+from wheelrail_monitor.ros.service import call_idempotent
 from wheelrail_monitor.ros.supervisor import NEVER, Graph, NodeSpec, RestartPolicy
 
 __all__ = [
@@ -290,13 +291,9 @@ def _start_sim(node: Node, executor: Any, timeout: float = 10.0) -> None:
         timeout=timeout,
         error=f"the simulator's {SIM_START} service did not appear",
     )
-    fut = cli.call_async(Trigger.Request())
-    spin_until(
-        executor,
-        lambda: [] if fut.done() else ["answer"],
-        timeout=timeout,
-        error=f"the simulator did not answer {SIM_START}",
-    )
+    # re-sent until answered: a request sent before discovery has matched the endpoints is lost
+    if call_idempotent(executor, cli, Trigger.Request(), timeout=timeout) is None:
+        raise GraphError(f"the simulator did not answer {SIM_START} within {timeout:g} s")
     node.destroy_client(cli)
 
 
