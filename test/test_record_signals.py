@@ -146,7 +146,7 @@ def small_disk(tmp_path: Path) -> Iterator[Path]:
     mnt.mkdir()
     if os.geteuid() != 0:
         pytest.skip("mounting a small tmpfs needs root")
-    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=160k", "tmpfs", str(mnt)], capture_output=True).returncode:
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(mnt)], capture_output=True).returncode:
         pytest.skip("this machine does not allow mounting a tmpfs")
     try:
         yield mnt
@@ -157,7 +157,7 @@ def small_disk(tmp_path: Path) -> Iterator[Path]:
 def test_a_full_disk_is_one_line_and_the_bag_recovers(small_disk: Path, publisher: subprocess.Popen[bytes]) -> None:
     out = small_disk / "bag"
     rec = _record(out, "--chunk-interval", "0.2")
-    _, err = rec.communicate(timeout=120)  # Float64 at 200 Hz fills 160 kB in well under a minute
+    _, err = rec.communicate(timeout=120)  # Float64 at 200 Hz fills 64 kB in well under a minute
     assert rec.returncode == 2, err
     assert "Traceback" not in err
     last = err.strip().splitlines()[-1]

@@ -281,7 +281,9 @@ class LimitOutput(NamedTuple):
     lower_bound : float
         The rail carries at least this [-]; NaN below ``min_speed``.
     at_limit : bool
-        Whether the estimator believes the wheelset is at the adhesion limit now.
+        Whether the estimator stands at the adhesion limit behind this output: True exactly
+        when ``estimate`` is published; False while it is withheld, also when the controller
+        says limit but the hold is too short, unsteady or not corroborated (``reason``).
     used : float
         Mean used adhesion over the bound window, signed (``< 0`` braking) [-].
     reason : str
@@ -511,7 +513,7 @@ class LimitEstimator:
                 low = max(0.0, est * math.exp(-(lw + lg + lr)) - 2.0 * b.noise - offset_term)
                 high = est * math.exp(lw + lg + lr + lp) + 2.0 * b.noise + offset_term + spread
                 return LimitOutput(t, est, sigma, low, high, lower, True, used, "")
-        return LimitOutput(t, nan, nan, nan, nan, lower, bool(at and not reason), used, reason)
+        return LimitOutput(t, nan, nan, nan, nan, lower, False, used, reason)
 
 
 class LimitBatch(NamedTuple):
