@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import argparse
 import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -67,3 +69,18 @@ def test_replay_of_a_bag_whose_imu_payload_is_not_an_imu(tmp_path: Path, ros_dom
     )
     assert res.returncode == 2, res.stderr
     assert "is not a sensor_msgs/msg/Imu" in res.stderr and "Traceback" not in res.stderr
+
+
+def _subparsers() -> dict[str, Any]:
+    from wheelrail_monitor.cli import build_parser
+
+    (sub,) = [a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)]
+    return dict(sub.choices)
+
+
+@pytest.mark.parametrize("command", sorted(_subparsers()))
+def test_every_argument_says_what_it_is_in_help(command: str) -> None:
+    """As ``ros2 topic echo --help`` does: no bare ``--out DIR`` without a word on what it is."""
+    parser = _subparsers()[command]
+    bare = [a.dest for a in parser._actions if a.dest != "help" and not a.help]
+    assert bare == [], f"{command}: arguments without help text: {bare}"

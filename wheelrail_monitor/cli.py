@@ -147,10 +147,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
 
     e = sub.add_parser("echo", help="print messages of a live topic like ros2 topic echo")
-    e.add_argument("topic")
+    e.add_argument("topic", help="name of the topic to listen to (e.g. /adhesion/estimate)")
     e.add_argument("message_type", nargs="?", help="pkg/msg/Type (default: from the graph, waiting for the topic)")
     e.add_argument("--once", action="store_true", help="print the first message received and exit")
-    e.add_argument("--timeout", type=_positive, metavar="S")
+    e.add_argument(
+        "--timeout",
+        type=_positive,
+        metavar="S",
+        help="end after S wall seconds with what was printed (status 2 if the topic never appeared)",
+    )
     e.add_argument("--csv", action="store_true", help="comma-separated values instead of YAML")
     e.add_argument("--field", metavar="a.b", help="print only this field of the message")
     e.add_argument("-f", "--full-length", action="store_true", help="do not truncate arrays, sequences and strings")
@@ -189,12 +194,20 @@ def build_parser() -> argparse.ArgumentParser:
         help="QoS preset to subscribe with (default: matched to the publishers; sensor_data under the other --qos-*)",
     )
     e.add_argument("--qos-depth", type=_count, metavar="N", help="queue size (overrides the preset's)")
-    e.add_argument("--qos-history", choices=("system_default", "keep_last", "keep_all", "unknown"))
     e.add_argument(
-        "--qos-reliability", choices=("system_default", "reliable", "best_effort", "unknown", "best_available")
+        "--qos-history",
+        choices=("system_default", "keep_last", "keep_all", "unknown"),
+        help="history policy (overrides the preset's)",
     )
     e.add_argument(
-        "--qos-durability", choices=("system_default", "transient_local", "volatile", "unknown", "best_available")
+        "--qos-reliability",
+        choices=("system_default", "reliable", "best_effort", "unknown", "best_available"),
+        help="reliability policy (overrides the preset's)",
+    )
+    e.add_argument(
+        "--qos-durability",
+        choices=("system_default", "transient_local", "volatile", "unknown", "best_available"),
+        help="durability policy (overrides the preset's)",
     )
 
     rec = sub.add_parser("record", help="record live topics to a bag (ros2 bag record's options)")
@@ -339,7 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
 
     i = sub.add_parser("info", help="what ros2 bag info shows")
-    i.add_argument("bag")
+    i.add_argument("bag", help="bag directory (metadata.yaml and .mcap files) or one .mcap file")
     i.add_argument("-s", "--storage", default="mcap", choices=("mcap",), help="storage plugin (only mcap)")
     i.add_argument("-t", "--topic-name", action="store_true", help="only the topic names, one per line")
     i.add_argument("-v", "--verbose", action="store_true", help="services with request and response counts")
@@ -348,14 +361,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
 
     rv = sub.add_parser("recover", help="rebuild index and metadata.yaml of a bag whose recorder was killed")
-    rv.add_argument("bag")
+    rv.add_argument("bag", help="bag directory whose recorder was killed")
     rv.add_argument("-o", "--output", metavar="DIR", help="write the recovered bag here instead of in place")
     rv.add_argument("--force", action="store_true", help="overwrite an existing bag in the -o directory")
 
     a = sub.add_parser("analyze", help="run the estimator offline over a bag")
-    a.add_argument("bag")
-    a.add_argument("--out", metavar="DIR")
-    a.add_argument("--force", action="store_true")
+    a.add_argument("bag", help="bag directory or .mcap file")
+    a.add_argument(
+        "--out",
+        metavar="DIR",
+        help="output directory (estimate.csv, estimate.png, summary.txt; default: <bag>_analysis next to the bag)",
+    )
+    a.add_argument("--force", action="store_true", help="overwrite the outputs of an earlier analysis in DIR")
 
     fl = sub.add_parser("fleet", help="low-adhesion events of many bags, analysed in parallel (CONTRACT section 8)")
     fl.add_argument("bags", nargs="+", metavar="BAG_OR_DIR", help="bags, or directories to search for bags")
