@@ -101,3 +101,33 @@ def test_a_signal_during_the_handler_is_only_noted() -> None:
     with StopSignals(on_signal) as stop:
         _deliver(signal.SIGTERM)
     assert calls == [False] and stop.requested
+
+
+class _BrokenByTheSignal:
+    """What ``EventsExecutor.spin_once`` raises when the signal's ``KeyboardInterrupt`` lands in
+    the Python part of a message conversion (pybind11's own words)."""
+
+    def spin_once(self, timeout_sec: float | None = None) -> None:
+        raise TypeError("Unable to convert call argument '0' of type 'object' to Python object")
+
+
+def test_run_takes_a_spin_broken_after_a_stop_signal_for_that_signal() -> None:
+    from wheelrail_monitor.app.run.graph import SignalAwareExecutor
+    from wheelrail_monitor.app.run.plan import interrupted_by
+    from wheelrail_monitor.ros.supervisor import Graph
+
+    graph = Graph([], domain_id=0)
+    ex = SignalAwareExecutor(_BrokenByTheSignal(), graph)
+    with pytest.raises(TypeError, match="Unable to convert"):  # no signal: the error as it is
+        ex.spin_once(timeout_sec=0.0)
+    graph.start()  # installs the graph's handlers (no nodes: nothing starts)
+    try:
+        with pytest.raises(KeyboardInterrupt, match="SIGTERM"):
+            _deliver(signal.SIGTERM)
+        assert graph.signal_received is signal.SIGTERM
+        with pytest.raises(KeyboardInterrupt, match="received SIGTERM") as got:
+            ex.spin_once(timeout_sec=0.0)
+        assert interrupted_by(got.value) is signal.SIGTERM
+        assert isinstance(got.value.__cause__, TypeError)
+    finally:
+        graph.stop()

@@ -532,6 +532,13 @@ class Graph:
         if shutil.which(prog) is None:
             raise GraphError(f"cannot start node '{spec.name}': program {prog!r} not found or not executable")
 
+    @property
+    def signal_received(self) -> signal.Signals | None:
+        """The first stop signal the graph's handlers received (``None``: none yet)."""
+        if not self._signals.requested or self._signals.signum is None:
+            return None
+        return signal.Signals(self._signals.signum)
+
     def _on_signal(self, signum: int, _repeated: bool) -> None:
         if self._stopping:
             self._hurry.set()  # a signal while stopping: escalate now

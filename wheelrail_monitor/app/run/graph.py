@@ -53,6 +53,7 @@ from wheelrail_monitor.ros.supervisor import NEVER, Graph, NodeSpec, RestartPoli
 
 __all__ = [
     "run_graph",
+    "SignalAwareExecutor",
     "node_of_command",
     "node_specs",
     "player_spec",
@@ -316,6 +317,38 @@ def _missing_text(plan: RunPlan) -> str:
     return ": the bag has every input the estimator reads; fis_estimator's /diagnostics say why it withheld them"
 
 
+class SignalAwareExecutor:
+    """An executor whose ``spin_once`` turns what a stop signal broke into the signal's
+    ``KeyboardInterrupt``.
+
+    The graph's handlers raise ``KeyboardInterrupt`` in the main thread wherever it is. Inside
+    the ``EventsExecutor``, that may be in the middle of converting a taken message to Python
+    (the message class's constructor is Python code): the conversion then fails and pybind11
+    raises ``Unable to convert call argument '0' of type 'object' to Python object`` instead,
+    the interrupt lost (seen in two full-suite runs of ``test_run_safety``'s SIGTERM test). A failure of
+    ``spin_once`` after the graph received a signal is therefore that signal's interrupt; any
+    other failure is raised as it is. Everything else is the wrapped executor's.
+    """
+
+    def __init__(self, executor: Any, graph: Graph) -> None:
+        self._executor = executor
+        self._graph = graph
+
+    def spin_once(self, timeout_sec: float | None = None) -> None:
+        try:
+            self._executor.spin_once(timeout_sec=timeout_sec)
+        except KeyboardInterrupt:
+            raise
+        except Exception as exc:
+            sig = self._graph.signal_received
+            if sig is None:
+                raise
+            raise KeyboardInterrupt(f"received {sig.name}") from exc
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._executor, name)
+
+
 def run_graph(plan: RunPlan, out: TextIO = sys.stdout) -> int:
     """Run the graph as separate processes; returns the exit status.
 
@@ -328,9 +361,9 @@ def run_graph(plan: RunPlan, out: TextIO = sys.stdout) -> int:
     code = 0
     with view_node(plan) as (ctx, node):
         view = LiveView(node, plan, out)
-        ex = make_executor(ctx)
-        ex.add_node(node)
         graph = Graph(node_specs(plan), domain_id=plan.domain_id)
+        ex = SignalAwareExecutor(make_executor(ctx), graph)
+        ex.add_node(node)
         player = Graph([player_spec(plan)], domain_id=plan.domain_id) if replay else None
         ender = player if player is not None else graph
 
