@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from wheelrail_monitor.control import Mode, PiTuning, TractionController
+from wheelrail_monitor.control import IDLE_ADHESION, JOIN_MAX_WAIT, Mode, PiTuning, TractionController
 from wheelrail_monitor.errors import ConfigError
 from wheelrail_monitor.plant.creep import BUILTIN_PEAKS, CreepCurve, builtin_curves, curve_from_peak
 from wheelrail_monitor.plant.scenario import Scenario, Segment, VehicleTruth, scenario_from_mapping
@@ -152,3 +152,27 @@ def test_a_first_sample_under_torque_taken_as_at_rest_moves_the_hold_below_the_p
     samples, ctl = restarted("C_B", 1.0, 0.5, at_rest=True)
     assert ctl.offset == pytest.approx(c.peak_creep, rel=0.1)
     assert np.mean([s.adhesion_used for s in samples[-200:]]) < 0.9 * c.peak_adhesion
+
+
+def test_a_joining_controller_with_noisy_wheel_speeds_does_not_keep_the_torque_off() -> None:
+    """Wheel-speed noise that keeps the observed adhesion above ``IDLE_ADHESION``: the join
+    calibrates after ``JOIN_MAX_WAIT`` at zero torque anyway, and the seeker finds the peak."""
+    p = load_params()
+    c = builtin_curves()["C_B"]
+    sim = Simulator(p, one_curve(c, 30.0, duration=8.0))
+    ctl = TractionController(p)
+    ctl.reset(at_rest=False)
+    rng = np.random.default_rng(5)
+    torque, samples, joined_at, loud = 0.0, [], None, 0
+    for _ in range(int(round(8.0 / sim.dt))):
+        s = sim.step(torque)
+        samples.append(s)
+        wR, wL = s.omega_R + rng.normal(0, 0.05), s.omega_L + rng.normal(0, 0.05)
+        torque = ctl.update(s.t, wR, wL, s.speed)
+        loud += abs(ctl.mu_hat) > IDLE_ADHESION
+        if joined_at is None and not ctl._joining:
+            joined_at = s.t
+    assert loud > 0.5 * len(samples)  # the noise is loud enough to need the fallback
+    assert joined_at is not None and JOIN_MAX_WAIT <= joined_at <= JOIN_MAX_WAIT + 0.5
+    # this much noise costs the seeker itself: 94 % of the peak here, 82 % from a start at rest
+    assert np.mean([s.adhesion_used for s in samples[-200:]]) >= 0.9 * c.peak_adhesion

@@ -18,7 +18,15 @@ from enum import Enum
 from wheelrail_monitor.errors import ConfigError
 from wheelrail_monitor.plant.wheelset_params import WheelsetParams
 
-__all__ = ["PiTuning", "TractionController", "Mode", "OFFSET_RESOLUTION", "OFFSET_MAX", "IDLE_ADHESION"]
+__all__ = [
+    "PiTuning",
+    "TractionController",
+    "Mode",
+    "OFFSET_RESOLUTION",
+    "OFFSET_MAX",
+    "IDLE_ADHESION",
+    "JOIN_MAX_WAIT",
+]
 
 #: A zero-torque creepage smaller than this (0.01 %) is taken as 0 [-]: below what speed and radius
 #: are known to, and it keeps an error-free run exactly what it was (in floating point
@@ -32,6 +40,10 @@ OFFSET_MAX: float = 0.1
 #: the zero-torque creepage (what a controller joining a running drive calibrates,
 #: :meth:`TractionController.reset`) [-].
 IDLE_ADHESION: float = 0.005
+#: Seconds at zero torque after which a joining controller calibrates whatever adhesion it
+#: observes (a wheel relaxes from a slip in well under this; noise may never get below
+#: :data:`IDLE_ADHESION`) [s].
+JOIN_MAX_WAIT: float = 2.0
 
 
 class Mode(Enum):
@@ -348,21 +360,27 @@ class TractionController:
         """Joined to a running drive (:meth:`reset` ``at_rest=False``): the torque goes to 0 at
         the cut rate, and once the wheelset has rolled freely for ``calibration_delay`` (no
         torque, less than :data:`IDLE_ADHESION` observed: a wheel still slowing from a slip
-        creeps by more) its creepage is the zero-torque creepage. Returns whether that is done
-        (the seeker starts from this step)."""
+        creeps by more) its creepage is the zero-torque creepage; after :data:`JOIN_MAX_WAIT`
+        at zero torque the adhesion test is dropped (noisy wheel speeds must not keep the
+        torque off for good). Returns whether that is done (the seeker starts from this step)."""
         if self.torque > 0.0:
             self.torque = max(self.torque - self.tuning.cut_rate * dt, 0.0)
         elif self.torque < 0.0:
             self.torque = min(self.torque + self.tuning.cut_rate * dt, 0.0)
-        mu = (self.torque - (self.p.I_R + self.p.I_L) * self._wdot) / (self.p.axle_load * self.p.r0)
-        if self.torque != 0.0 or not math.isfinite(creep) or abs(mu) > IDLE_ADHESION:
+        if self.torque != 0.0 or not math.isfinite(creep):
+            self._idle_since = self._zero_since = None
+            return False
+        if self._zero_since is None:
+            self._zero_since = t
+        mu = -(self.p.I_R + self.p.I_L) * self._wdot / (self.p.axle_load * self.p.r0)
+        if abs(mu) > IDLE_ADHESION and t - self._zero_since < JOIN_MAX_WAIT:
             self._idle_since = None
             return False
         if self._idle_since is None:
             self._idle_since = t
-            return False
         if t - self._idle_since < self.tuning.calibration_delay:
             return False
+        self._zero_since = None
         self.offset = min(max(creep, -OFFSET_MAX), OFFSET_MAX) if abs(creep) > OFFSET_RESOLUTION else 0.0
         self._joining = False
         self._restart()
