@@ -182,23 +182,30 @@ def test_published_stats_scores_published_estimates_only() -> None:
     assert empty.published == 0 and math.isnan(empty.max_error) and empty.coverage == 0.0
 
 
-def test_fleet_events_carry_the_at_limit_state(bag: tuple[Path, LockstepResult], tmp_path: Path) -> None:
-    """fleet's worker fills events.csv's ``at_limit`` from the at-limit estimator (empty without
-    the controller state)."""
+def test_fleet_events_are_of_the_published_at_limit_estimate(bag: tuple[Path, LockstepResult], tmp_path: Path) -> None:
+    """A bag with wheel speeds: fleet's events are stretches of the at-limit estimate (what the
+    graph's /adhesion/estimate carries by default, CONTRACT section 8), so each is at the
+    limit; never of the FIS path's estimate, which runs on outside full traction (a coasting
+    stretch of dry rail read as 0.02 in a new user's demo bag). Without the controller state
+    the at-limit estimator withholds, as live: no estimates, no events."""
     from wheelrail_monitor.app.fleet.output import event_row
     from wheelrail_monitor.app.fleet.work import analyse_bag
 
     path, res = bag
     out = analyse_bag(str(path), 0.15)  # C_C (0.10) from 4.5 s: low
     assert out.ok and out.events, out.status
+    assert out.estimator == "limit"
     lim = res.limit
     assert lim is not None
+    assert out.estimates == pytest.approx(int(np.count_nonzero(np.isfinite(lim.estimate))), abs=2)
     for e in out.events:
-        sel = (lim.t > e.start_s) & (lim.t <= e.end_s)
-        assert e.at_limit is bool(np.any(lim.at_limit[sel]))
-    assert any(e.at_limit for e in out.events)
-    assert {event_row("b", e)["at_limit"] for e in out.events} <= {"0", "1"}
+        sel = (lim.t > e.start_s - 0.05) & (lim.t <= e.end_s)
+        published = lim.estimate[sel][np.isfinite(lim.estimate[sel])]
+        assert e.at_limit is True and e.start_s >= 4.5  # the oil stretch, at the limit
+        assert e.min_adhesion == pytest.approx(published.min(), abs=1e-9)
+        assert published.max() < 0.15
+    assert {event_row("b", e)["at_limit"] for e in out.events} == {"1"}
     nomode = tmp_path / "nomode"
     write_bag(nomode, modes=False)
     out2 = analyse_bag(str(nomode), 0.15)
-    assert out2.ok and out2.events and all(e.at_limit is None for e in out2.events)
+    assert out2.ok and out2.estimator == "limit" and out2.estimates == 0 and out2.events == ()

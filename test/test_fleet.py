@@ -135,13 +135,14 @@ def _check_outputs(res_dir: Path, top: Path, rows: list[tuple[float, ...]]) -> N
     assert sorted(by_bag) == ["broken/cut.mcap", "vehicle1/day1/run1", "vehicle2/killed", "vehicle2/plain.mcap"]
     cut = by_bag["broken/cut.mcap"]
     assert "truncated" in cut["status"] and "\n" not in cut["status"]
-    assert cut["duration_s"] == cut["distance_m"] == cut["estimates"] == cut["events"] == ""
+    assert cut["duration_s"] == cut["distance_m"] == cut["estimates"] == cut["events"] == cut["estimator"] == ""
     t = np.array([r[0] for r in rows])
     speed = np.array([r[3] for r in rows])
     travelled = float(np.sum(np.diff(t) * 0.5 * (speed[1:] + speed[:-1])))
     for name in ("vehicle1/day1/run1", "vehicle2/killed", "vehicle2/plain.mcap"):
         row = by_bag[name]
         assert row["status"] == "ok"
+        assert row["estimator"] == "fis"  # no wheel speeds in these bags: the paper's FIS path
         assert float(row["duration_s"]) == pytest.approx(t[-1] - t[0], abs=1e-3)
         assert float(row["distance_m"]) == pytest.approx(travelled, abs=0.1)
         assert 300 < int(row["estimates"]) <= 400  # 20 Hz over 20 s, less the first window and the changes

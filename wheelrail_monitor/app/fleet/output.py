@@ -53,8 +53,8 @@ EVENT_COLUMNS = (
     "longitude",
     "at_limit",
 )
-#: CONTRACT section 8.
-BAG_COLUMNS = ("bag", "duration_s", "distance_m", "estimates", "events", "status")
+#: CONTRACT section 8, then ``estimator`` (``limit`` or ``fis``: whose estimates the events are of).
+BAG_COLUMNS = ("bag", "duration_s", "distance_m", "estimates", "events", "status", "estimator")
 
 
 def _num(x: float | None, fmt: str) -> str:
@@ -108,6 +108,7 @@ def write_bags_csv(path: Path, outcomes: Sequence[BagOutcome], *, force: bool) -
                     "estimates": str(o.estimates) if o.ok else "",
                     "events": str(len(o.events)) if o.ok else "",
                     "status": o.status,
+                    "estimator": o.estimator,
                 }
             )
 

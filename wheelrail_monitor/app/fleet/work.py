@@ -45,7 +45,11 @@ class BagOutcome:
     distance_m : float
         Distance along the route over the bag [m] (NaN if unreadable).
     estimates : int
-        Published (valid) estimates.
+        Published estimates (of ``estimator``).
+    estimator : str
+        Whose estimates: ``limit`` (the at-limit estimator, the graph's default; the bag has
+        wheel speeds) or ``fis`` (the paper's FIS path; a bag without wheel speeds); ``""`` if
+        unreadable.
     events : tuple of Event
         The low-adhesion events.
     has_position : bool
@@ -65,6 +69,7 @@ class BagOutcome:
     duration_s: float = float("nan")
     distance_m: float = float("nan")
     estimates: int = 0
+    estimator: str = ""
     events: tuple[Event, ...] = ()
     has_position: bool = False
     route: tuple[tuple[float, float], ...] = ()
@@ -151,16 +156,24 @@ def analyse_bag(bag: str, threshold: float) -> BagOutcome:
             worker=who,
         )
     dist = distance_along(a.t, a.speed)
-    # the at-limit state at each estimate instant; unknown (empty column) without the wheel speeds
-    # or the controller state, which the at-limit decision needs
+    # The published estimate (CONTRACT section 8) is what the graph's /adhesion/estimate carries
+    # by default: the at-limit estimator's, wherever the bag has the wheel speeds it needs
+    # (without the controller state it withholds, as live). Only a bag without wheel speeds (a
+    # graph of the paper's era, a foreign bag) falls back to the FIS path (estimator: fis).
     at_limit = None
-    if lim.batch is not None and modes is not None and modes.text:
-        at_limit = lim.at(res.t, cfg.output_rate)["at_limit"] > 0.5
+    if lim.batch is not None:
+        estimator = "limit"
+        cols = lim.at(res.t, cfg.output_rate)
+        adhesion = cols["limit_estimate"]
+        valid = np.isfinite(adhesion)
+        at_limit = cols["at_limit"] > 0.5
+    else:
+        estimator, adhesion, valid = "fis", res.adhesion, res.valid
     usable = track if track is not None and len(track) else None
     events = find_events(
         res.t,
-        res.adhesion,
-        res.valid,
+        adhesion,
+        valid,
         threshold,
         period=1.0 / cfg.output_rate,
         distance=(a.t, dist),
@@ -172,7 +185,8 @@ def analyse_bag(bag: str, threshold: float) -> BagOutcome:
         status="ok",
         duration_s=float(a.t[-1] - a.t[0]),
         distance_m=float(dist[-1]),
-        estimates=int(np.count_nonzero(res.valid)),
+        estimates=int(np.count_nonzero(valid)),
+        estimator=estimator,
         events=tuple(events),
         has_position=usable is not None,
         route=_route(usable) if usable is not None else (),
