@@ -29,9 +29,8 @@ def stamped_estimates(bag: Path) -> dict[int, float]:
 def test_replayed_bag_gives_the_live_estimates(tmp_path: Path, ros_domain: int, name: str) -> None:
     live = stamped_estimates(BAGS / name)
     out = tmp_path / "replay"
-    # the sample bags' live estimates are the paper's FIS path (recorded with estimator: fis)
-    params = tmp_path / "fis.yaml"
-    params.write_text("fis_estimator:\n  ros__parameters:\n    estimator: fis\n")
+    # the sample bags' live estimates are the default estimator's (at the limit), which reads
+    # the bag's wheel speeds, torques and controller state
     # replayed in real time, as recorded (see README, "Known limitations", on faster replays)
     p = subprocess.run(
         [
@@ -41,8 +40,6 @@ def test_replayed_bag_gives_the_live_estimates(tmp_path: Path, ros_domain: int, 
             "run",
             "--replay",
             str(BAGS / name),
-            "--params",
-            str(params),
             "--record",
             str(out),
             "--quiet",
@@ -53,10 +50,15 @@ def test_replayed_bag_gives_the_live_estimates(tmp_path: Path, ros_domain: int, 
     )
     assert p.returncode == 0, p.stderr[-2000:]
     again = stamped_estimates(out)
-    # Same inputs (IMU, speed, stamped torque from the bag), stamp-driven nodes: the replay must
-    # give every estimate the live run gave, with the same value. Tolerance: 1e-12, round-off only.
-    assert len(live) > 100 and set(live) == set(again)
-    assert max(abs(live[k] - again[k]) for k in live) < 1e-12
+    # Same inputs (IMU, wheel speeds, speed, stamped torque, controller state from the bag): the
+    # replay gives every estimate the live run gave. The controller state is a String without a
+    # stamp, so where a hold starts depends on when it arrives among the wheel speeds (live at
+    # 4x, replayed at 1x): the first outputs of a hold may differ, and the largest 50 ms block
+    # of the hold window by round-off of the window's start (measured: 3 extra outputs in the
+    # first 0.6 s, 1.4e-5 at most).
+    assert len(live) > 100 and set(live) <= set(again)
+    assert all(k < 1_000_000_000 for k in set(again) - set(live)), sorted(set(again) - set(live))
+    assert max(abs(live[k] - again[k]) for k in live) < 1e-4
     assert "summary per rail condition" in p.stdout
 
 
