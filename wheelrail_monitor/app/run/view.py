@@ -8,15 +8,17 @@ import math
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import Vector3Stamped
+from geometry_msgs.msg import Vector3Stamped, WrenchStamped
 from rclpy.context import Context
 from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Bool, Float64, String
 
@@ -39,14 +41,15 @@ from wheelrail_monitor.interface import (
     ESTIMATE,
     ESTIMATE_STAMPED,
     LOWER_BOUND,
+    TORQUE,
     TRACTION_MODE,
     TRUE_ADHESION,
     VALID,
     diagnostic_name,
 )
-from wheelrail_monitor.plant.wheelset_params import load_params
+from wheelrail_monitor.ros.cdr import stamped_doubles
 from wheelrail_monitor.ros.context import private_context
-from wheelrail_monitor.ros.node import LEVEL_NAMES, QOS
+from wheelrail_monitor.ros.node import LEVEL_NAMES, QOS, DrainingSubscription
 
 __all__ = ["VIEW_NODE", "view_node", "spin_until", "LiveView", "print_summary", "write_plot"]
 
@@ -150,11 +153,21 @@ class LiveView:
         node.create_subscription(Float64, LOWER_BOUND, self._on_lower, QOS["output"])
         node.create_subscription(Bool, AT_LIMIT, self._on_at_limit, QOS["output"])
         node.create_subscription(Float64, TRUE_ADHESION, self._on_truth, QOS["output"])
-        # The torque shown is the one the estimate used (vector.z of the stamped estimate, a torque
-        # ratio): a 20 Hz topic, where /traction/torque_cmd would cost a callback per control step.
         node.create_subscription(Vector3Stamped, ESTIMATE_STAMPED, self._on_stamped, QOS["output"])
-        p = load_params()
-        self._torque_scale = p.axle_load * p.r0
+        # The torque shown is the drive's newest (/traction/torque, 200 Hz): a draining
+        # subscription of depth 1, best effort, taken once per printed line, so no callback per
+        # control step. (It was the torque behind the newest estimate, which stood still while
+        # the at-limit estimator withheld: 21 kN m shown through part traction and coasting.)
+        self._torque_sub = DrainingSubscription(
+            node,
+            WrenchStamped,
+            TORQUE,
+            QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT),
+            self._on_torque,
+            None,
+            on_bad=lambda _data, _exc: None,
+            parse=lambda data: stamped_doubles(data, 6, "geometry_msgs/WrenchStamped")[2][4],  # torque.y
+        )
         node.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diag, QOS["diagnostics"])
         node.create_subscription(String, TRACTION_MODE, self._on_mode, QOS["output"])
         if not plan.quiet:
@@ -189,10 +202,12 @@ class LiveView:
         self.truth = msg.data
         self.truth_series.append((self.t, msg.data))
 
+    def _on_torque(self, torque: float) -> None:
+        self.torque = torque
+
     def _on_stamped(self, msg: Vector3Stamped) -> None:
         # The summary and the plot use the IMU stamp of each estimate, not the time it arrived
         # here: on a loaded machine an estimate can arrive after the next segment has begun.
-        self.torque = msg.vector.z * self._torque_scale
         self.series.append((msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec, msg.vector.x))
 
     def _on_mode(self, msg: String) -> None:
@@ -220,6 +235,7 @@ class LiveView:
     def _line(self, t: float) -> None:
         if self.plan.quiet:
             return
+        self._torque_sub.drain()
         tr = self.truth_at(t)
         est = f"{self.estimate:8.3f}" if self.estimate is not None and self.valid else f"{'-':>8}"
         tq = f"{self.torque / 1e3:13.2f}" if self.torque is not None else f"{'-':>13}"
@@ -271,7 +287,19 @@ class LiveView:
         t, est, truth, bounds = self._scored(until)
         if not bounds:
             return ()
-        return segment_stats(t, est, truth, bounds)
+        rows = segment_stats(t, est, truth, bounds)
+        # a segment without estimates (coasting on a condition) still has its truth
+        return tuple(r if math.isfinite(r.truth) else replace(r, truth=self._truth_at(r.start)) for r in rows)
+
+    def _truth_at(self, x: float) -> float:
+        """The true adhesion at ``x`` [s]: the scenario's, or the bag's truth messages' (NaN without)."""
+        if self.plan.scenario is not None:
+            return float(self.plan.scenario.curve_at(x).peak_adhesion)
+        if not self.truth_series:
+            return math.nan
+        tt = np.array([p[0] for p in self.truth_series])
+        tv = np.array([p[1] for p in self.truth_series])
+        return float(value_at(tt, tv, np.array([x]), fill=tv[0])[0])
 
 
 def print_summary(
