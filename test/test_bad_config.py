@@ -200,6 +200,7 @@ CASES: list[Case] = [
     Case("scenario-missing-file", ("--scenario", "{d}/none.yaml"), "none.yaml"),
     # -- command line
     Case("curve-did-you-mean", ("--curve", "C_Q"), "unknown curve 'C_Q' (did you mean"),
+    Case("curve-case", ("--curve", "c_a"), "--curve: unknown curve 'c_a' (did you mean 'C_A'?)"),
     Case(
         "scenario-and-curve",
         (*S, "--curve", "C_A"),

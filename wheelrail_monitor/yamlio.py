@@ -147,9 +147,15 @@ def load_yaml(path: str | Path, *, error: type[ConfigError] = ConfigError) -> An
 
 
 def did_you_mean(word: str, choices: Iterable[str]) -> str:
-    """Return ``" (did you mean 'x'?)"`` for the closest choice, or ``""``."""
-    close = difflib.get_close_matches(word, list(choices), n=1, cutoff=0.6)
-    return f" (did you mean '{close[0]}'?)" if close else ""
+    """Return ``" (did you mean 'x'?)"`` for the closest choice, or ``""``; a choice that differs
+    only in case (``c_a`` for ``C_A``) is the closest."""
+    options = list(choices)
+    same = [c for c in options if c.lower() == word.lower()]
+    if same:
+        return f" (did you mean '{same[0]}'?)"
+    lowered = {c.lower(): c for c in options}
+    close = difflib.get_close_matches(word.lower(), list(lowered), n=1, cutoff=0.6)
+    return f" (did you mean '{lowered[close[0]]}'?)" if close else ""
 
 
 def _where(where: str, key: str) -> str:

@@ -389,6 +389,9 @@ def load_scenario(path: str | Path, **defaults: Any) -> Scenario:
 
 def single_curve(curve: str, *, duration: float = 20.0, speed: float = 30.0, seed: int = 7) -> Scenario:
     """``--curve NAME``: one segment of that curve for the whole run."""
+    if curve not in BUILTIN_PEAKS:
+        known = ", ".join(BUILTIN_PEAKS)
+        raise ScenarioError(f"--curve: unknown curve '{curve}'{did_you_mean(curve, BUILTIN_PEAKS)}; known: {known}")
     return scenario_from_mapping({}, source="--curve", duration=duration, speed=speed, seed=seed, curve=curve)
 
 
