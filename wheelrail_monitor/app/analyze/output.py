@@ -133,6 +133,11 @@ def summary_text(
         if n != a.speed_source and not n.startswith(f"no {TORQUE}:"):  # said above
             lines.append(f"note: {n}")
     est = np.where(valid, est_raw, np.nan)
+    lines.append(
+        "FIS path (the paper's estimator, fis_estimator's estimator: fis; it assumes full traction at the "
+        "adhesion peak, so outside it, in part traction, coasting or braking, its valid estimates are not "
+        "the rail's; what the graph publishes by default is the at-limit block below):"
+    )
     if truth is not None and segs:
         lines.append(
             f"segments (from changes of {TRUE_ADHESION}; settled: |estimate - truth| <= "
