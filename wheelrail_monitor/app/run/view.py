@@ -51,6 +51,10 @@ from wheelrail_monitor.ros.cdr import stamped_doubles
 from wheelrail_monitor.ros.context import private_context
 from wheelrail_monitor.ros.node import LEVEL_NAMES, QOS, DrainingSubscription
 
+#: Scoring puts an estimate this much before its stamp [s]: at a change of condition, on the
+#: side of the samples it was made from (:meth:`LiveView.summary`).
+STAMP_BEFORE = 1e-6
+
 __all__ = ["VIEW_NODE", "view_node", "spin_until", "LiveView", "print_summary", "write_plot"]
 
 #: The live view's node in ``run``'s own process.
@@ -251,7 +255,10 @@ class LiveView:
         """(stamps, estimates, truth at them, segments) of the live estimates; empty without."""
         if not self.series:
             return np.zeros(0), np.zeros(0), np.zeros(0), []
-        t = np.array([x[0] for x in self.series])
+        # An estimate stamped t was made from the samples up to t, which the rail in force before
+        # t shaped: one stamped exactly at a change of condition is scored against the condition
+        # before it (else the summary's max error showed the whole step, 0.33 on sample_change).
+        t = np.array([x[0] for x in self.series]) - STAMP_BEFORE
         est = np.array([x[1] for x in self.series])
         if self.plan.scenario is not None:
             bounds = self.plan.scenario.segment_bounds()
