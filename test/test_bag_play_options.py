@@ -207,6 +207,8 @@ def test_start_paused_services_clock_and_qos_override(tmp_path: Path, ros_contex
         assert pubs and pubs[0].qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
         clock_pubs = node.get_publishers_info_by_topic("/clock")
         assert clock_pubs and clock_pubs[0].qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+        assert set(clocks) <= {T0}
+        clocks.clear()  # count over one second of spinning, not over however long discovery took
         spin(1.0)
         assert got == []  # paused
         n_clock = len(clocks)
