@@ -209,3 +209,26 @@ def test_fleet_events_are_of_the_published_at_limit_estimate(bag: tuple[Path, Lo
     write_bag(nomode, modes=False)
     out2 = analyse_bag(str(nomode), 0.15)
     assert out2.ok and out2.estimator == "limit" and out2.estimates == 0 and out2.events == ()
+
+
+def test_a_change_of_the_unstamped_truth_is_not_scored_within_a_truth_period(tmp_path: Path) -> None:
+    """The truth topic is placed by log time, ~35 ms early on a run --record bag: the estimates
+    made from the last samples before a change are not scored against the new rail (before:
+    sample_change's dry segment 'never' settled and the at-limit estimate erred by 0.33)."""
+    from wheelrail_monitor.app.analyze import analyze
+    from wheelrail_monitor.estimator.metrics import published_stats
+
+    bag = Path(__file__).resolve().parent.parent / "bags" / "sample_change"
+    r = analyze(bag, tmp_path / "out", plot_process=False)
+    assert r.truth is not None and len(r.segments) == 4
+    assert all(np.isfinite(s.settling_time) and s.settling_time < 1.5 for s in r.segments)
+    b = r.limit.batch
+    assert b is not None
+    scored = r.arrays.scored_truth_at(b.t)
+    rows = published_stats(b.t, b.estimate, scored, [(s.start, s.end, "") for s in r.segments])
+    assert max(p.max_error for p in rows) < 0.02
+    left_out = np.isnan(scored) & np.isfinite(r.arrays.truth_at(b.t))
+    assert 3 * 2 <= left_out.sum() <= 3 * 5  # about two truth periods at each of the 3 changes
+    # the plain nearest truth does score them, and there the at-limit estimate is off by the step
+    plain = published_stats(b.t, b.estimate, r.arrays.truth_at(b.t), [(s.start, s.end, "") for s in r.segments])
+    assert max(p.max_error for p in plain) > 0.3

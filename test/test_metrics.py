@@ -71,9 +71,12 @@ def test_nan_estimate_counts_as_outside_the_band() -> None:
     (s,) = segment_stats(t, est, truth, [(0.0, 10.0, "a")])
     assert s.settling_time == t[10] and s.settled == 30 and s.estimates == 39
     assert s.steady_error == 0.0 and s.steady_mean == pytest.approx(0.2)
+    # a NaN truth is not scored: the instant is left out (analyze's instants next to a change of
+    # the unstamped truth), not counted as outside the band
     truth_nan = truth.copy()
     truth_nan[-1] = np.nan
-    assert math.isinf(segment_stats(t, truth, truth_nan, [(0.0, 10.0, "a")])[0].settling_time)
+    (u,) = segment_stats(t, truth, truth_nan, [(0.0, 10.0, "a")])
+    assert u.samples == 39 and u.settling_time == t[0] and u.steady_error == 0.0
 
 
 @pytest.mark.parametrize("tol", [0.005, 0.02, 0.05])

@@ -146,7 +146,7 @@ def segment_stats(
     estimate : array_like, shape (N,)
         Estimated adhesion (fraction); NaN where invalid (counts as outside the band).
     truth : array_like, shape (N,)
-        True adhesion (fraction) at ``t``.
+        True adhesion (fraction) at ``t``; NaN: the instant is not scored (left out).
     bounds : iterable of (start, end, name)
         The segments ``[start, end)`` [s], e.g. :meth:`Scenario.segment_bounds
         <wheelrail_monitor.plant.scenario.Scenario.segment_bounds>` or from
@@ -164,7 +164,7 @@ def segment_stats(
     ra = np.asarray(truth, dtype=float)
     out = []
     for a, b, name in bounds:
-        sel = (ta >= a) & (ta < b)
+        sel = (ta >= a) & (ta < b) & np.isfinite(ra)
         tt, et, rt = ta[sel], ea[sel], ra[sel]
         k = _settled_from(et, rt, tol)
         if k >= 0:
@@ -243,7 +243,8 @@ def published_stats(
     estimate : array_like, shape (N,)
         Estimated adhesion (fraction); NaN where withheld (not scored).
     truth : array_like, shape (N,)
-        True adhesion (fraction) at ``t``.
+        True adhesion (fraction) at ``t``; NaN: the instant's error is not scored (it still
+        counts as published and for the coverage).
     bounds : iterable of (start, end, name)
         The segments ``[start, end)`` [s] (as for :func:`segment_stats`).
     output_rate : float, keyword-only
@@ -264,19 +265,21 @@ def published_stats(
         et, rt = ea[sel], ra[sel]
         pub = np.isfinite(et)
         n_out = int(round((b - a) * output_rate)) if output_rate is not None else len(et)
-        err = np.abs(et[pub] - rt[pub])
+        scored = pub & np.isfinite(rt)
+        err = np.abs(et[scored] - rt[scored])
         n_pub = int(pub.sum())
+        known = rt[np.isfinite(rt)]
         out.append(
             PublishedStats(
                 start=float(a),
                 end=float(b),
                 name=name,
-                truth=float(rt[0]) if len(rt) else math.nan,
+                truth=float(known[0]) if len(known) else math.nan,
                 outputs=n_out,
                 published=n_pub,
                 coverage=n_pub / n_out if n_out > 0 else math.nan,
-                max_error=float(err.max()) if n_pub else math.nan,
-                mean_error=float(err.mean()) if n_pub else math.nan,
+                max_error=float(err.max()) if len(err) else math.nan,
+                mean_error=float(err.mean()) if len(err) else math.nan,
             )
         )
     return tuple(out)

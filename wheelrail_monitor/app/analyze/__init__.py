@@ -266,7 +266,9 @@ def analyze(
         truth = a.truth_at(t) if a.has_truth else None
         live = a.live_at(t, 0.5 / cfg.output_rate) if a.has_live else None
         est_valid = np.where(res.valid, res.adhesion, np.nan)
-        segs = segments(a, t, est_valid, truth) if truth is not None else ()
+        # scored against the truth except within one truth period of its changes (scored_truth_at)
+        scored = a.scored_truth_at(t) if a.has_truth else None
+        segs = segments(a, t, est_valid, scored) if scored is not None else ()
         lcols = lim.at(t, cfg.output_rate)
         try:
             out.mkdir(parents=True, exist_ok=True)
@@ -297,7 +299,7 @@ def analyze(
         )
         if worker is not None:
             worker.send(**plot_args)  # the child draws while this process writes the summary and the CSV
-        text = summary_text(a, t, res.adhesion, res.valid, truth, live, segs, gaps, cfg.output_rate)
+        text = summary_text(a, t, res.adhesion, res.valid, scored, live, segs, gaps, cfg.output_rate)
         text += "\n" + limit_summary(a, lim, segs, cfg.output_rate)
         write_csv(csv_path, cols, force=force)
         c3 = time.perf_counter()

@@ -150,6 +150,28 @@ class BagArrays:
         """Ground truth at times ``t`` [s]: the nearest truth message (NaN without truth)."""
         return nearest_value(self.truth_t, self.truth_v, t)
 
+    def scored_truth_at(self, t: F64) -> F64:
+        """:meth:`truth_at`, NaN within one truth period of a change of truth: the instants the
+        scores leave out.
+
+        The truth topic is unstamped, so its messages are placed by log time (:class:`_LogClock`),
+        which on a ``run --record`` bag puts them about 35 ms before the samples they go with: the
+        estimates made from the last samples before a change were scored against the new rail
+        (``sample_change``: a dry segment "never" settled, a published error of 0.33). Where a
+        change is known only to about a period, nothing is scored.
+        """
+        truth = self.truth_at(t)
+        if len(self.truth_t) < 2:
+            return truth
+        period = float(np.median(np.diff(self.truth_t)))
+        changes = self.truth_t[1:][np.diff(self.truth_v) != 0]
+        if len(changes) == 0 or not period > 0:
+            return truth
+        i = np.searchsorted(changes, t)
+        before = np.abs(t - changes[np.maximum(i - 1, 0)])
+        after = np.abs(changes[np.minimum(i, len(changes) - 1)] - t)
+        return np.where(np.minimum(before, after) <= period, np.nan, truth)
+
     def live_at(self, t: F64, tol: float) -> F64:
         """Live estimate at ``t`` [s]: the nearest message within ``tol`` [s], else NaN."""
         return nearest_value(self.live_t, self.live_v, t, tol=tol)

@@ -141,7 +141,8 @@ def summary_text(
     if truth is not None and segs:
         lines.append(
             f"segments (from changes of {TRUE_ADHESION}; settled: |estimate - truth| <= "
-            f"{SETTLE_TOL:g} until the segment ends; valid estimates only):"
+            f"{SETTLE_TOL:g} until the segment ends; valid estimates only; not scored within one "
+            "truth period of a change, where the unstamped truth is placed only to about that):"
         )
         lines.append("   #  start [s]   end [s]  truth  curve      settling [s]  steady error  steady mean")
         for i, s in enumerate(segs, 1):
@@ -227,7 +228,7 @@ def limit_summary(a: BagArrays, lim: LimitRun, segs: Sequence[SegmentStats], out
             f"1-sigma mean {np.mean(b.sigma[pub]):.4f}"
         )
     if a.has_truth:
-        truth = a.truth_at(b.t)
+        truth = a.scored_truth_at(b.t)
         bounds = [(s.start, s.end, f"{s.truth:.3f}") for s in segs] or [(float(b.t[0]), float(b.t[-1]) + 1e-9, "all")]
         rows = published_stats(b.t, b.estimate, truth, bounds)
         lines.append("  scored where published (per segment):")
