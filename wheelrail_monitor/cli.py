@@ -235,7 +235,12 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument(
         "--include-hidden-topics", action="store_true", help="also record hidden topics (a name part starting with _)"
     )
-    rec.add_argument("--duration", type=_positive, metavar="S", help="stop after S seconds of wall time")
+    rec.add_argument(
+        "--duration",
+        type=_positive,
+        metavar="S",
+        help="stop S seconds of wall time after the start (discovering the topics is part of it)",
+    )
     rec.add_argument("--force", action="store_true", help="overwrite an existing bag")
     rec.add_argument(
         "--use-sim-time",
