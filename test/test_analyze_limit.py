@@ -222,8 +222,8 @@ def test_a_change_of_the_unstamped_truth_is_not_scored_within_a_truth_period(tmp
     r = analyze(bag, tmp_path / "out", plot_process=False)
     assert r.truth is not None and len(r.segments) == 4
     assert all(np.isfinite(s.settling_time) and s.settling_time < 1.5 for s in r.segments)
+    assert r.limit is not None and r.limit.batch is not None
     b = r.limit.batch
-    assert b is not None
     scored = r.arrays.scored_truth_at(b.t)
     rows = published_stats(b.t, b.estimate, scored, [(s.start, s.end, "") for s in r.segments])
     assert max(p.max_error for p in rows) < 0.02
