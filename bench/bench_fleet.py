@@ -4,7 +4,8 @@ Writes one bag of ``--duration`` simulated seconds of ``--rate`` Hz data as the 
 records it (``/wheelset/imu``, ``/vehicle/speed``, ``/traction/torque``,
 ``/traction/torque_cmd``, ``/wheelset/true_adhesion``, ``/clock``, ``/wheelset/joint_states``)
 plus ``/gnss/fix`` at 10 Hz along a straight route, from a lockstep run of ``--sim`` seconds
-(dry rail, oil, wet, dry: one low-adhesion event per repetition) repeated to the duration, and
+(dry rail, oil, wet, dry: one oil stretch per repetition; synthetic wheel speeds and no controller
+state, so fleet's at-limit scoring finds no event in it) repeated to the duration, and
 copies it ``--bags`` times; then runs :func:`wheelrail_monitor.app.fleet.fleet` over them on
 1 and on 2 worker processes, alternately (and which one first), ``--repeat`` times each, and prints side by side the
 whole wall time (cluster start-up and outputs included) and the compute part (first bag

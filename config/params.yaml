@@ -2,7 +2,7 @@
 # `wheelrail-monitor run --params FILE` merges further files over this one (later wins), and
 # each node's console script takes it with `--ros-args --params-file config/params.yaml`.
 # Descriptions and ranges: `ros2 param describe <node> <name>` on a full ROS install, or the
-# node modules' docstrings (wheelrail_monitor/nodes/*.py) and docs/ros_interface.md.
+# node modules' docstrings (wheelrail_monitor/ros/nodes/*.py) and docs/ros_interface.md.
 
 /**:
   ros__parameters:

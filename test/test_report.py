@@ -29,7 +29,7 @@ SECTIONS = (
     "## Table 1: residual pattern at saturation",
     "### Speed dependence and the unsaturated signature",
     "## Figs. 8-11: estimate against the actual adhesion",
-    "### Default demo scenario and a step change",
+    "### Rail-condition demo (scenario_rail_conditions.yaml) and a step change",
     "## Settling time and steady error",
     "## Filter noise tuning sweep",
     "## Reproduce",

@@ -3,7 +3,8 @@
 Each subcommand's options are declared here; its work lives in the module named in
 :data:`COMMANDS`, imported only when that subcommand runs (so ``--help`` and the physics demo
 do not pay for rclpy). Every :class:`~wheelrail_monitor.errors.WheelrailError` becomes one line
-on stderr and exit status 2; Ctrl-C exits 130 after the subcommand has cleaned up.
+on stderr and exit status 2. Ctrl-C: ``run`` and ``echo`` exit 130 (``run`` 143 on SIGTERM)
+after cleaning up; ``record`` and ``play`` stop cleanly and exit 0, as ``ros2 bag`` does.
 """
 
 from __future__ import annotations

@@ -659,7 +659,7 @@ def generate(
     for fig, title in figs:
         md += [f"![{title}]({fig})", ""]
     md += [
-        "### Default demo scenario and a step change",
+        "### Rail-condition demo (scenario_rail_conditions.yaml) and a step change",
         "",
         "![default demo scenario](figures/demo_default.png)",
         "",
