@@ -200,7 +200,6 @@ class TractionController:
             0.20); an offset left at 0 would put a worn wheel's operating point off the peak
             (C_C with a 2 % radius error: 88 %) or, in back-off, hold the torque at 0.
         """
-        self.at_rest = at_rest
         self.mode = Mode.SEEK
         self.torque = 0.0
         self.s_ref = 0.0
@@ -270,7 +269,7 @@ class TractionController:
             self._t, self._w = t, w
             v0 = max(speed, 1.0)
             c0 = (p.r0 * w - v0) / v0
-            if self.at_rest and self.torque == 0.0 and math.isfinite(c0):
+            if not self._joining and self.torque == 0.0 and math.isfinite(c0):
                 self.offset = min(max(c0, -OFFSET_MAX), OFFSET_MAX) if abs(c0) > OFFSET_RESOLUTION else 0.0
             self.demand = demand
             if demand is not None and demand < 0:
@@ -290,7 +289,6 @@ class TractionController:
         inertia = p.I_R + p.I_L
         self._t, self._w = t, w
         if self._joining and not self._join(t, dt, creep):
-            self.mu_hat = (self.torque - inertia * self._wdot) / (p.axle_load * p.r0)
             return self.torque
         if demand is not None and not self._direction(t, dt, demand, creep):
             self.mu_hat = self._sigma * (self.torque - inertia * self._wdot) / (p.axle_load * p.r0)
@@ -337,10 +335,7 @@ class TractionController:
         if want == self._sigma:
             self._zero_since = None
             return True
-        if self.torque > 0.0:
-            self.torque = max(self.torque - k.cut_rate * dt, 0.0)
-        elif self.torque < 0.0:
-            self.torque = min(self.torque + k.cut_rate * dt, 0.0)
+        self._cut_torque(dt)
         self._restart()
         if self.torque != 0.0:
             self._zero_since = None
@@ -356,6 +351,11 @@ class TractionController:
             self.offset = min(max(off, -OFFSET_MAX), OFFSET_MAX)
         return False
 
+    def _cut_torque(self, dt: float) -> None:
+        """The torque one step closer to 0 at the cut rate (coasting, a reversal, a join)."""
+        step = self.tuning.cut_rate * dt
+        self.torque = max(self.torque - step, 0.0) if self.torque > 0.0 else min(self.torque + step, 0.0)
+
     def _join(self, t: float, dt: float, creep: float) -> bool:
         """Joined to a running drive (:meth:`reset` ``at_rest=False``): the torque goes to 0 at
         the cut rate, and once the wheelset has rolled freely for ``calibration_delay`` (no
@@ -363,17 +363,14 @@ class TractionController:
         creeps by more) its creepage is the zero-torque creepage; after :data:`JOIN_MAX_WAIT`
         at zero torque the adhesion test is dropped (noisy wheel speeds must not keep the
         torque off for good). Returns whether that is done (the seeker starts from this step)."""
-        if self.torque > 0.0:
-            self.torque = max(self.torque - self.tuning.cut_rate * dt, 0.0)
-        elif self.torque < 0.0:
-            self.torque = min(self.torque + self.tuning.cut_rate * dt, 0.0)
+        self._cut_torque(dt)
+        self.mu_hat = (self.torque - (self.p.I_R + self.p.I_L) * self._wdot) / (self.p.axle_load * self.p.r0)
         if self.torque != 0.0 or not math.isfinite(creep):
             self._idle_since = self._zero_since = None
             return False
         if self._zero_since is None:
             self._zero_since = t
-        mu = -(self.p.I_R + self.p.I_L) * self._wdot / (self.p.axle_load * self.p.r0)
-        if abs(mu) > IDLE_ADHESION and t - self._zero_since < JOIN_MAX_WAIT:
+        if abs(self.mu_hat) > IDLE_ADHESION and t - self._zero_since < JOIN_MAX_WAIT:
             self._idle_since = None
             return False
         if self._idle_since is None:

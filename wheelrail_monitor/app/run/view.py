@@ -300,10 +300,9 @@ class LiveView:
 
     def _truth_at(self, x: float) -> float:
         """The true adhesion at ``x`` [s]: the scenario's, or the bag's truth messages' (NaN without)."""
-        if self.plan.scenario is not None:
-            return float(self.plan.scenario.curve_at(x).peak_adhesion)
-        if not self.truth_series:
-            return math.nan
+        if self.plan.scenario is not None or not self.truth_series:
+            v = self.truth_at(x)
+            return math.nan if v is None else float(v)
         tt = np.array([p[0] for p in self.truth_series])
         tv = np.array([p[1] for p in self.truth_series])
         return float(value_at(tt, tv, np.array([x]), fill=tv[0])[0])
