@@ -87,3 +87,34 @@ def test_plot_worker_hands_the_plot_over_without_waiting(tmp_path: Path) -> None
     finally:
         w.close()
     assert (tmp_path / "estimate.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_process_entry_ends_fast_after_its_exit_functions(tmp_path: Path) -> None:
+    """``analyze`` run as the process's entry ends with ``os._exit`` (cli.FAST_EXIT): after its
+    outputs are written, its summary flushed into a pipe and the exit functions run; never
+    returning into the caller. The exit status is the command's."""
+    rows = [((k + 1) / 200.0, 0.001 * math.sin(k / 7), 0.01 * math.cos(k / 5), 30.0, 100.0, 0.3) for k in range(800)]
+    bag = write_sample_bag(tmp_path / "bag", rows, rate=200.0)
+    code = (
+        "import atexit, sys\n"
+        "atexit.register(lambda: print('exit function ran'))\n"
+        "from wheelrail_monitor.cli import main\n"
+        "sys.argv = ['wheelrail-monitor', 'analyze', *sys.argv[1:]]\n"
+        "main()\n"
+        "print('returned into the caller')\n"
+    )
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    out = tmp_path / "out"
+    p = subprocess.run(
+        [sys.executable, "-c", code, str(bag), "--out", str(out)], capture_output=True, text=True, env=env
+    )
+    assert p.returncode == 0, p.stderr
+    lines = p.stdout.splitlines()
+    assert lines[0].startswith("bag: ") and any(line.startswith("wrote: ") for line in lines)
+    assert lines[-1] == "exit function ran" and "returned into the caller" not in p.stdout
+    assert (out / "estimate.csv").read_text().count("\n") > 1 and (out / "estimate.png").stat().st_size > 0
+    again = subprocess.run(
+        [sys.executable, "-c", code, str(bag), "--out", str(out)], capture_output=True, text=True, env=env
+    )
+    assert again.returncode == 2 and again.stderr.count("\n") == 1 and "already exists" in again.stderr
+    assert again.stdout.splitlines() == ["exit function ran"]

@@ -12,7 +12,11 @@ from pathlib import Path
 import pytest
 
 from wheelrail_monitor.errors import ConfigError
-from wheelrail_monitor.yamlio import MAX_DEPTH, MAX_NODES, parse_yaml
+from wheelrail_monitor.yamlio import MAX_DEPTH, MAX_NODES, WITH_LIBYAML, parse_yaml
+
+REPO = Path(__file__).resolve().parents[1]
+#: Both loaders: libyaml's (what runs where PyYAML has it) and the pure-Python reference.
+LOADERS = [pytest.param(True, id="libyaml"), pytest.param(False, id="python")]
 
 
 def _bomb(levels: int = 9, width: int = 10) -> str:
@@ -30,19 +34,41 @@ CASES = {
 }
 
 
+@pytest.mark.parametrize("libyaml", LOADERS)
 @pytest.mark.parametrize("case", list(CASES))
-def test_parse_refuses(case: str) -> None:
+def test_parse_refuses(case: str, libyaml: bool) -> None:
     text, message = CASES[case]
     with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
-        parse_yaml(text, name="s.yaml")
+        parse_yaml(text, name="s.yaml", libyaml=libyaml)
 
 
-def test_aliases_within_bounds_and_merge_keys_still_work() -> None:
-    assert parse_yaml(_bomb(levels=3)) is not None  # 10 + 100 + 1000 nodes
-    got = parse_yaml("base: &b {x: 1, y: 2}\nd: {<<: *b, x: 3}\n")
+@pytest.mark.parametrize("libyaml", LOADERS)
+def test_aliases_within_bounds_and_merge_keys_still_work(libyaml: bool) -> None:
+    assert parse_yaml(_bomb(levels=3), libyaml=libyaml) is not None  # 10 + 100 + 1000 nodes
+    got = parse_yaml("base: &b {x: 1, y: 2}\nd: {<<: *b, x: 3}\n", libyaml=libyaml)
     assert got["d"] == {"x": 3, "y": 2}
-    deep = "a: " + "[" * (MAX_DEPTH - 2) + "]" * (MAX_DEPTH - 2) + "\n"
-    assert parse_yaml(deep) is not None
+    deep = "a: " + "[" * (MAX_DEPTH - 1) + "]" * (MAX_DEPTH - 1) + "\n"  # the mapping and MAX_DEPTH - 1 lists
+    assert parse_yaml(deep, libyaml=libyaml) is not None
+    too_deep = "a: " + "[" * MAX_DEPTH + "]" * MAX_DEPTH + "\n"
+    with pytest.raises(ConfigError, match="nesting deeper"):
+        parse_yaml(too_deep, libyaml=libyaml)
+
+
+def test_the_two_loaders_agree() -> None:
+    """libyaml's loader gives the package's configuration files, YAML 1.2 floats and the
+    malformed documents' places exactly as the pure-Python one."""
+    assert WITH_LIBYAML  # PyYAML's wheels are built with it: the fast loader is the one that runs
+    texts = [p.read_text() for p in sorted((REPO / "config").glob("*.yaml"))]
+    texts += ["a: 8.0e6\nb: 1e-3\nc: .5\nd: 1_000\ne: -.inf\nf: 0x10\ng: 1.5.2\nh: yes\n", "- [1, {a: b}]\n"]
+    for text in texts:
+        assert parse_yaml(text, libyaml=True) == parse_yaml(text, libyaml=False)
+    for bad in ["a: [1, 2\n", "a: b: c\n", "a:\n\t- 1\n"]:
+        with pytest.raises(ConfigError) as c_err:
+            parse_yaml(bad, name="x.yaml", libyaml=True)
+        with pytest.raises(ConfigError) as py_err:
+            parse_yaml(bad, name="x.yaml", libyaml=False)
+        where = str(py_err.value).split(":")[1]
+        assert str(c_err.value).startswith(f"x.yaml:{where}"), (str(c_err.value), str(py_err.value))
 
 
 @pytest.mark.parametrize("case", list(CASES))

@@ -415,10 +415,40 @@ def _non_utf8(argv: Sequence[str]) -> str | None:
     return None
 
 
+#: Subcommands that end their process with ``os._exit`` once their outputs are closed, when
+#: :func:`main` is the process's entry (``argv`` None): the interpreter's teardown of numpy's,
+#: SciPy's and mcap's modules is ~30 ms of ``analyze``'s ~0.7 s on a 10-minute bag and serves nothing
+#: (``docs/analyze.md``, "Speed work"). The registered exit functions still run, and the streams
+#: are flushed.
+FAST_EXIT = frozenset({"analyze"})
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the console script; returns the exit status."""
+    """Entry point of the console script; returns the exit status (or, for a command of
+    :data:`FAST_EXIT` run as the process's entry, ends the process with it)."""
+    entry = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    rc = _main(args, argv)
+    if entry and args.command in FAST_EXIT:
+        _exit_now(rc)
+    return rc
+
+
+def _exit_now(rc: int) -> None:
+    """End the process with ``rc`` after the exit functions, without the interpreter's teardown."""
+    import atexit
+
+    atexit._run_exitfuncs()  # logging's shutdown among them
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except (OSError, ValueError):  # a closed or broken pipe: nothing more can be said
+        rc = rc or 1
+    os._exit(rc)
+
+
+def _main(args: argparse.Namespace, argv: Sequence[str]) -> int:
     try:
         bad = _non_utf8(argv) if args.command in ROS_COMMANDS else None
         if bad is not None:

@@ -38,57 +38,47 @@ MAX_DEPTH = 64
 MAX_NODES = 100_000
 
 
-class _Loader(yaml.SafeLoader):
-    """SafeLoader for configuration files: bounded, strict about keys, YAML 1.2 floats.
+def _expanded_size(node: Any) -> int:
+    """Nodes of the document ``node`` once its aliases are expanded (a shared node counted per
+    use), at most :data:`MAX_NODES` + 1: computed on the composed DAG, before anything is built."""
+    sizes: dict[int, int] = {}
 
-    * ``1e6`` / ``8.0e6`` are floats: PyYAML follows YAML 1.1, where an exponent needs a dot
-      and a sign (``8.0e+6``); a user writing ``8.0e6`` would otherwise get a string.
-    * A mapping that repeats a key is refused (PyYAML would keep the last one silently).
-    * Nesting deeper than :data:`MAX_DEPTH` and documents whose aliases expand to more than
-      :data:`MAX_NODES` nodes are refused before anything is built from them.
-    """
+    def size(n: Any) -> int:
+        got = sizes.get(id(n))
+        if got is not None:
+            return got
+        total = 1
+        if isinstance(n, yaml.SequenceNode):
+            total += sum(size(c) for c in n.value)
+        elif isinstance(n, yaml.MappingNode):
+            total += sum(size(k) + size(v) for k, v in n.value)
+        total = min(total, MAX_NODES + 1)
+        sizes[id(n)] = total
+        return total
 
-    _depth = 0
+    return size(node)
 
-    def compose_node(self, parent: Any, index: Any) -> Any:
-        self._depth += 1
-        try:
-            if self._depth > MAX_DEPTH:
-                mark = self.peek_event().start_mark  # type: ignore[no-untyped-call]  # PyYAML stubs: untyped
-                raise yaml.composer.ComposerError(None, None, f"nesting deeper than {MAX_DEPTH} levels", mark)
-            return super().compose_node(parent, index)
-        finally:
-            self._depth -= 1
 
-    def compose_document(self) -> Any:
-        node = super().compose_document()
-        sizes: dict[int, int] = {}
+def _check_size(node: Any) -> Any:
+    if node is not None and _expanded_size(node) > MAX_NODES:
+        raise yaml.composer.ComposerError(None, None, f"aliases expand to more than {MAX_NODES} nodes", node.start_mark)
+    return node
 
-        def size(n: Any) -> int:  # expanded size of a DAG of nodes, each shared node counted per use
-            got = sizes.get(id(n))
-            if got is not None:
-                return got
-            total = 1
-            if isinstance(n, yaml.SequenceNode):
-                total += sum(size(c) for c in n.value)
-            elif isinstance(n, yaml.MappingNode):
-                total += sum(size(k) + size(v) for k, v in n.value)
-            total = min(total, MAX_NODES + 1)
-            sizes[id(n)] = total
-            return total
 
-        if node is not None and size(node) > MAX_NODES:
-            raise yaml.composer.ComposerError(
-                None, None, f"aliases expand to more than {MAX_NODES} nodes", node.start_mark
-            )
-        return node
+def _too_deep(mark: Any) -> yaml.composer.ComposerError:
+    return yaml.composer.ComposerError(None, None, f"nesting deeper than {MAX_DEPTH} levels", mark)
+
+
+class _Strict:
+    """What both loaders add to PyYAML's safe loading: a mapping that repeats a key is refused
+    (PyYAML would keep the last one silently)."""
 
     def construct_mapping(self, node: Any, deep: bool = False) -> Any:
         if isinstance(node, yaml.MappingNode):  # the mapping's own keys; merged ones (<<) may be overridden
             seen: dict[Any, Any] = {}
             for key_node, _ in node.value:
                 if isinstance(key_node, yaml.ScalarNode) and key_node.tag != "tag:yaml.org,2002:merge":
-                    key = self.construct_object(key_node, deep=False)
+                    key = self.construct_object(key_node, deep=False)  # type: ignore[attr-defined]  # a Constructor's
                     if key in seen:
                         raise yaml.constructor.ConstructorError(
                             None,
@@ -97,27 +87,93 @@ class _Loader(yaml.SafeLoader):
                             key_node.start_mark,
                         )
                     seen[key] = key_node.start_mark
-        return super().construct_mapping(node, deep=deep)
+        return super().construct_mapping(node, deep=deep)  # type: ignore[misc]  # the Constructor's
 
 
-_Loader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(
-        r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
-        |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
-        |\.[0-9_]+(?:[eE][-+][0-9]+)?
-        |[-+]?\.(?:inf|Inf|INF)
-        |\.(?:nan|NaN|NAN))$""",
-        re.X,
-    ),
-    list("-+0123456789."),
-)
+class _Loader(_Strict, yaml.SafeLoader):
+    """SafeLoader for configuration files: bounded, strict about keys, YAML 1.2 floats.
+
+    * ``1e6`` / ``8.0e6`` are floats: PyYAML follows YAML 1.1, where an exponent needs a dot
+      and a sign (``8.0e+6``); a user writing ``8.0e6`` would otherwise get a string.
+    * A mapping that repeats a key is refused (PyYAML would keep the last one silently).
+    * Nesting deeper than :data:`MAX_DEPTH` and documents whose aliases expand to more than
+      :data:`MAX_NODES` nodes are refused before anything is built from them.
+
+    The pure-Python reference; :class:`_CLoader` does the same on libyaml where PyYAML has it.
+    """
+
+    _depth = 0
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        self._depth += 1
+        try:
+            if self._depth > MAX_DEPTH:
+                raise _too_deep(self.peek_event().start_mark)  # type: ignore[no-untyped-call]  # PyYAML stubs: untyped
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+    def compose_document(self) -> Any:
+        return _check_size(super().compose_document())
 
 
-def parse_yaml(text: str, *, name: str = "<string>", error: type[ConfigError] = ConfigError) -> Any:
-    """Parse YAML text safely (nothing in it is ever executed); errors name ``name``."""
+#: PyYAML was built with libyaml (its wheels are): configuration files are parsed by :class:`_CLoader`.
+WITH_LIBYAML: bool = bool(getattr(yaml, "__with_libyaml__", False))
+
+if WITH_LIBYAML:
+
+    class _CLoader(_Strict, yaml.CSafeLoader):
+        """:class:`_Loader` on libyaml's parser and composer (the package's fis.yaml in ~2 ms instead
+        of ~15 ms; ``analyze`` reads three configuration files at every start): the same
+        documents, values and errors. The nesting is checked on libyaml's event stream before it
+        composes anything (its composer recurses in C, where no Python limit would stop a deep
+        document), the expanded size on the composed nodes before anything is built."""
+
+        def get_single_node(self) -> Any:
+            return _check_size(super().get_single_node())
+
+
+def _check_depth(text: str) -> None:
+    """Refuse ``text`` when its collections nest deeper than :data:`MAX_DEPTH` (libyaml's events;
+    libyaml's scanner, looking ahead, stops at its own limit of 1000 levels first, said the same way)."""
+    depth = 0
     try:
-        return yaml.load(text, Loader=_Loader)  # noqa: S506 - _Loader is a SafeLoader
+        for event in yaml.parse(text, Loader=yaml.CSafeLoader):
+            if isinstance(event, yaml.CollectionStartEvent):
+                depth += 1
+                if depth > MAX_DEPTH:
+                    raise _too_deep(event.start_mark)
+            elif isinstance(event, yaml.CollectionEndEvent):
+                depth -= 1
+    except yaml.MarkedYAMLError as exc:
+        if exc.problem == "exceeded maximum nesting depth":
+            raise _too_deep(exc.problem_mark) from None
+        raise
+
+
+_FLOAT_1_2 = re.compile(
+    r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+    |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+    |\.[0-9_]+(?:[eE][-+][0-9]+)?
+    |[-+]?\.(?:inf|Inf|INF)
+    |\.(?:nan|NaN|NAN))$""",
+    re.X,
+)
+_LOADERS: list[type[yaml.SafeLoader] | type[yaml.CSafeLoader]] = [_Loader, _CLoader] if WITH_LIBYAML else [_Loader]
+for _cls in _LOADERS:
+    _cls.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT_1_2, list("-+0123456789."))
+
+
+def parse_yaml(
+    text: str, *, name: str = "<string>", error: type[ConfigError] = ConfigError, libyaml: bool = WITH_LIBYAML
+) -> Any:
+    """Parse YAML text safely (nothing in it is ever executed); errors name ``name``.
+    ``libyaml``: with :class:`_CLoader` (False: the pure-Python :class:`_Loader`, same result)."""
+    try:
+        if not libyaml:
+            return yaml.load(text, Loader=_Loader)  # noqa: S506 - _Loader is a SafeLoader
+        _check_depth(text)
+        return yaml.load(text, Loader=_CLoader)  # noqa: S506 - _CLoader is a CSafeLoader
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""

@@ -348,7 +348,7 @@ class Consumer(Protocol):
 KEY_CHUNK_SHIFT, KEY_FILE_SHIFT = 30, 56
 #: Chunks read and decompressed ahead of the gathering, by this many threads (zstd, zlib's CRC
 #: and file reads release the GIL: on 2 cores the decompression overlaps the gathers).
-READ_AHEAD, READ_THREADS = 8, 2
+READ_AHEAD, READ_THREADS = 32, 2
 
 
 def _load_chunk(fd: int, cidx: Any, path: Path) -> tuple[bytes, bytes]:
