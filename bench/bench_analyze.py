@@ -2,9 +2,10 @@
 
 Writes a bag of ``--duration`` simulated seconds of ``--rate`` Hz data the way the node graph
 records it (``/wheelset/imu``, ``/vehicle/speed``, ``/traction/torque``,
-``/traction/torque_cmd``, ``/wheelset/true_adhesion`` at 20 Hz, plus ``/clock`` and
-``/wheelset/joint_states`` at the IMU rate that ``analyze`` must skip), from a lockstep run of
-``--sim`` seconds repeated to the duration; then
+``/traction/torque_cmd``, ``/wheelset/true_adhesion`` at 20 Hz, ``/clock`` that ``analyze``
+skips, ``/wheelset/joint_states`` and ``/traction/mode`` that its at-limit estimator reads), from
+a lockstep run of ``--sim`` seconds repeated to the duration
+(``devtools.sample_bag.lockstep_rows``); then
 
 1. times the whole ``python -m wheelrail_monitor analyze BAG --force`` process (wall clock,
    ``--repeat`` runs) and prints simulated seconds per wall second (target >= 1000);
@@ -31,26 +32,23 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from wheelrail_monitor.app.analyze import analyze  # noqa: E402
-from wheelrail_monitor.devtools.sample_bag import write_sample_bag  # noqa: E402
-from wheelrail_monitor.estimator.pipeline import EstimatorConfig, run_lockstep  # noqa: E402
+from wheelrail_monitor.devtools.sample_bag import lockstep_rows, write_sample_bag  # noqa: E402
+from wheelrail_monitor.estimator.pipeline import EstimatorConfig  # noqa: E402
 from wheelrail_monitor.interface import IMU as TOPIC_IMU  # noqa: E402
 from wheelrail_monitor.plant.imu import ImuModel  # noqa: E402
-from wheelrail_monitor.plant.scenario import scenario_from_mapping  # noqa: E402
 from wheelrail_monitor.plant.wheelset_params import load_params  # noqa: E402
 
 
-def _rows(sim: float, duration: float, rate: float) -> list[tuple[float, ...]]:
+def _rows(sim: float, duration: float, rate: float) -> list[tuple[float | str, ...]]:
+    """A lockstep run of ``sim`` s (dry, C_C, C_F, dry rail; the anti-slip controller at the
+    peak) repeated to ``duration``, with the wheel speeds and controller states the graph records."""
     segs = [
         {"start": 0.0, "curve": "C_A"},
         {"start": sim / 4, "curve": "C_C"},
         {"start": sim / 2, "curve": "C_F"},
         {"start": 3 * sim / 4, "curve": "C_B"},
     ]
-    sc = scenario_from_mapping({"duration": sim, "seed": 11, "segments": segs})
-    base: list[tuple[float, ...]] = []
-    run_lockstep(load_params(), sc, imu=ImuModel(rate=rate), record=base)
-    n = int(round(duration * rate))
-    return [((k + 1) / rate, *base[k % len(base)][1:]) for k in range(n)]
+    return lockstep_rows({"duration": sim, "seed": 11, "segments": segs}, duration=duration, rate=rate)
 
 
 def _best(f: Callable[[], object], n: int) -> float:
@@ -131,10 +129,9 @@ def main() -> None:
     short_duration = args.duration / 5
     if not (args.reuse and bag.is_dir() and short.is_dir()):
         rows = _rows(args.sim, args.duration, args.rate)
-        write_sample_bag(bag, rows, rate=args.rate, extra_topics=True, force=True)
-        write_sample_bag(
-            short, rows[: int(round(short_duration * args.rate))], rate=args.rate, extra_topics=True, force=True
-        )
+        write_sample_bag(bag, rows, rate=args.rate, extra_topics=True, modes=True, force=True)
+        short_rows = rows[: int(round(short_duration * args.rate))]
+        write_sample_bag(short, short_rows, rate=args.rate, extra_topics=True, modes=True, force=True)
         del rows
     size = sum(f.stat().st_size for f in bag.glob("*.mcap"))
     from wheelrail_monitor.bag import BagReader
@@ -268,7 +265,7 @@ def main() -> None:
     line("  of which load_fis (YAML)", t_loadfis)
     line("  of which FuzzyEngine.evaluate_batch", t_fis, f"{t_fis / len(r) * 1e6:.1f} us/estimate")
     line("at-limit estimator (limit_batch)", tm["limit"])
-    line("csv", tm["csv"])
+    line("summary and csv (plot data handed over)", tm["csv"])
     line("plot (matplotlib Agg, PNG; in-process, warm)", tm["plot"])
     print("reading alternatives, for comparison:")
     scale = n_msgs_wanted / n_raw

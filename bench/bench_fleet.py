@@ -2,10 +2,11 @@
 
 Writes one bag of ``--duration`` simulated seconds of ``--rate`` Hz data as the node graph
 records it (``/wheelset/imu``, ``/vehicle/speed``, ``/traction/torque``,
-``/traction/torque_cmd``, ``/wheelset/true_adhesion``, ``/clock``, ``/wheelset/joint_states``)
-plus ``/gnss/fix`` at 10 Hz along a straight route, from a lockstep run of ``--sim`` seconds
-(dry rail, oil, wet, dry: one oil stretch per repetition; synthetic wheel speeds and no controller
-state, so fleet's at-limit scoring finds no event in it) repeated to the duration, and
+``/traction/torque_cmd``, ``/traction/mode``, ``/wheelset/true_adhesion``, ``/clock``,
+``/wheelset/joint_states``) plus ``/gnss/fix`` at 10 Hz along a straight route, from a lockstep
+run of ``--sim`` seconds (dry rail, oil, wet, dry; the anti-slip controller at the peak, its wheel
+speeds and states as recorded: fleet's at-limit scoring finds the oil stretch of each repetition)
+repeated to the duration (``devtools.sample_bag.lockstep_rows``), and
 copies it ``--bags`` times; then runs :func:`wheelrail_monitor.app.fleet.fleet` over them on
 1 and on 2 worker processes, alternately (and which one first), ``--repeat`` times each, and prints side by side the
 whole wall time (cluster start-up and outputs included) and the compute part (first bag
@@ -32,24 +33,19 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
 from wheelrail_monitor.app.fleet import FleetResult, fleet  # noqa: E402
 from wheelrail_monitor.devtools.route_bag import Route, write_route_bag  # noqa: E402
-from wheelrail_monitor.estimator.pipeline import run_lockstep  # noqa: E402
-from wheelrail_monitor.plant.imu import ImuModel  # noqa: E402
-from wheelrail_monitor.plant.scenario import scenario_from_mapping  # noqa: E402
-from wheelrail_monitor.plant.wheelset_params import load_params  # noqa: E402
+from wheelrail_monitor.devtools.sample_bag import lockstep_rows  # noqa: E402
 
 
-def _rows(sim: float, duration: float, rate: float) -> list[tuple[float, ...]]:
+def _rows(sim: float, duration: float, rate: float) -> list[tuple[float | str, ...]]:
+    """A lockstep run of ``sim`` s (dry, C_H, C_F, dry rail; the anti-slip controller at the
+    peak) repeated to ``duration``, with the wheel speeds and controller states the graph records."""
     segs = [
         {"start": 0.0, "curve": "C_A"},
         {"start": sim / 4, "curve": "C_H"},
         {"start": sim / 2, "curve": "C_F"},
         {"start": 3 * sim / 4, "curve": "C_A"},
     ]
-    sc = scenario_from_mapping({"duration": sim, "seed": 11, "segments": segs})
-    base: list[tuple[float, ...]] = []
-    run_lockstep(load_params(), sc, imu=ImuModel(rate=rate), record=base)
-    n = int(round(duration * rate))
-    return [((k + 1) / rate, *base[k % len(base)][1:]) for k in range(n)]
+    return lockstep_rows({"duration": sim, "seed": 11, "segments": segs}, duration=duration, rate=rate)
 
 
 def _busy(n: int) -> float:
@@ -102,7 +98,7 @@ def main() -> None:
         shutil.rmtree(bags, ignore_errors=True)
         bags.mkdir(parents=True)
         rows = _rows(args.sim, args.duration, args.rate)
-        write_route_bag(first, rows, rate=args.rate, route=Route(52.20, 0.12, 90.0), extra_topics=True)
+        write_route_bag(first, rows, rate=args.rate, route=Route(52.20, 0.12, 90.0), extra_topics=True, modes=True)
         del rows
         for i in range(1, args.bags):
             dst = bags / f"vehicle_{i:02d}"

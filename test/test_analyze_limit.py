@@ -232,3 +232,27 @@ def test_a_change_of_the_unstamped_truth_is_not_scored_within_a_truth_period(tmp
     # the plain nearest truth does score them, and there the at-limit estimate is off by the step
     plain = published_stats(b.t, b.estimate, r.arrays.truth_at(b.t), [(s.start, s.end, "") for s in r.segments])
     assert max(p.max_error for p in plain) > 0.3
+
+
+def test_lockstep_rows_make_a_bag_as_the_graph_records_it(tmp_path: Path) -> None:
+    """devtools' ``lockstep_rows`` + ``write_sample_bag(modes=True)`` (the benchmarks' bags): the
+    wheel speeds and controller states of the run, repeated on one time base, and the at-limit
+    estimate analyze publishes from them is the curve's peak."""
+    from wheelrail_monitor.devtools.sample_bag import lockstep_rows, write_sample_bag
+
+    scenario = {"duration": 6.0, "seed": 3, "segments": [{"start": 0.0, "curve": "C_B"}]}
+    rows = lockstep_rows(scenario, duration=12.0)
+    assert len(rows) == 2400 and rows[1199][0] == pytest.approx(6.0) and rows[1200][1:] == rows[0][1:]
+    bag = write_sample_bag(tmp_path / "bag", rows, rate=200.0, extra_topics=True, modes=True)
+    with BagReader(bag) as r:
+        speeds, modes = read_limit_inputs(r)
+    assert speeds is not None and modes is not None
+    np.testing.assert_array_equal(speeds.right, [row[6] for row in rows])
+    np.testing.assert_array_equal(speeds.left, [row[7] for row in rows])
+    changes = [str(row[8]) for k, row in enumerate(rows) if k == 0 or row[8] != rows[k - 1][8]]
+    assert modes.text == changes and len(changes) >= 3  # a change at the repetition too
+    r2 = analyze(bag, tmp_path / "out", plot_process=False, stream=open("/dev/null", "w"))
+    assert r2.limit is not None and r2.limit.batch is not None
+    est = r2.limit.batch.estimate
+    got = est[np.isfinite(est)]
+    assert len(got) > 50 and np.max(np.abs(got - 0.20)) < 0.02

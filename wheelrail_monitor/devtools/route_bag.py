@@ -54,7 +54,7 @@ class Route:
 
 def write_route_bag(
     directory: str | os.PathLike[str],
-    rows: Sequence[Sequence[float]],
+    rows: Sequence[Sequence[float | str]],
     *,
     rate: float,
     route: Route,

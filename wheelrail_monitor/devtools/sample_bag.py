@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 from geometry_msgs.msg import TwistStamped, WrenchStamped
 from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
-from std_msgs.msg import Float64
+from std_msgs.msg import Float64, String
 
 from wheelrail_monitor.bag import BagWriter
 from wheelrail_monitor.interface import (
@@ -21,12 +22,13 @@ from wheelrail_monitor.interface import (
     SPEED,
     TORQUE,
     TORQUE_CMD,
+    TRACTION_MODE,
     TRUE_ADHESION,
     topic_type,
 )
 from wheelrail_monitor.plant.imu import ImuModel
 
-__all__ = ["STANDARD_TOPICS", "write_sample_bag"]
+__all__ = ["STANDARD_TOPICS", "lockstep_rows", "write_sample_bag"]
 
 #: The topics ``write_sample_bag`` can write (``/adhesion/estimate`` only with ``live``), in order.
 STANDARD_TOPICS = (IMU, SPEED, TORQUE, TORQUE_CMD, TRUE_ADHESION, ESTIMATE)
@@ -40,7 +42,7 @@ def _quantise(ns: int, q: int, ceil: bool) -> int:
 
 def write_sample_bag(
     directory: str | os.PathLike[str],
-    rows: Iterable[Sequence[float]],
+    rows: Iterable[Sequence[float | str]],
     *,
     rate: float,
     truth_rate: float = 20.0,
@@ -54,6 +56,7 @@ def write_sample_bag(
     log_offset_ns: int = 0,
     log_quantum_ns: int = 0,
     log_ceil: bool = False,
+    modes: bool = False,
 ) -> Path:
     """Write IMU/speed/torque/truth rows as a bag, the way the node graph publishes them.
 
@@ -61,9 +64,10 @@ def write_sample_bag(
     ----------
     directory : path
         The bag directory (``BagWriter``).
-    rows : iterable of (t, yaw_rate, lat_acc, speed, torque, truth)
+    rows : iterable of (t, yaw_rate, lat_acc, speed, torque, truth[, omega_R, omega_L, mode])
         One per IMU sample, ``torque`` the torque applied over that sample
-        (``run_lockstep(..., record=rows)``); ``t`` [s] is the stamp (rounded to the ns).
+        (``run_lockstep(..., record=rows)``, or the longer rows of :func:`lockstep_rows` with
+        the wheel speeds [rad/s] and the controller state); ``t`` [s] is the stamp (rounded to the ns).
     rate : float, keyword-only
         IMU rate [Hz] (for the truth decimation and the covariances).
     truth_rate : float, keyword-only
@@ -73,8 +77,11 @@ def write_sample_bag(
     topics : iterable of str, keyword-only
         Which of the standard topics to write.
     extra_topics : bool, keyword-only
-        Also write ``/clock`` (every sample) and ``/wheelset/joint_states`` (every sample), which
-        ``analyze`` must skip (benchmarks).
+        Also write ``/clock`` and ``/wheelset/joint_states`` (every sample): the rows' wheel
+        speeds, or ``speed / 0.46`` for rows without them.
+    modes : bool, keyword-only
+        Also write ``/traction/mode`` (the rows' ninth field) where it changes, stamped and logged
+        with the torque it came with, as ``traction_pi`` publishes it.
     chunk_size, compression : keyword-only
         As for ``BagWriter``.
     log_offset_ns : int, keyword-only
@@ -115,6 +122,9 @@ def write_sample_bag(
         if extra_topics:
             w.add_topic(CLOCK, topic_type(CLOCK))
             w.add_topic(JOINT_STATES, topic_type(JOINT_STATES))
+        if modes:
+            w.add_topic(TRACTION_MODE, topic_type(TRACTION_MODE))
+        mode = None
         pending = (
             sorted((int(round(float(tl) * 1e9)), float(v)) for tl, v in zip(*live, strict=False))
             if live is not None
@@ -125,7 +135,7 @@ def write_sample_bag(
         li = 0
         prev_ns = 0
         for k, row in enumerate(rows, 1):
-            t, yaw, acc, v, tq, truth = (float(x) for x in row[:6])
+            t, yaw, acc, v, tq, truth = (float(x) for x in row[:6])  # mode: row[8]
             ns = int(round(t * 1e9))
             sec, nsec = divmod(ns, 1_000_000_000)
             psec, pnsec = divmod(prev_ns, 1_000_000_000)
@@ -137,6 +147,9 @@ def write_sample_bag(
                 w.write(TORQUE, serialize_message(wr), lp, lp)
             if TORQUE_CMD in want:
                 w.write(TORQUE_CMD, serialize_message(Float64(data=tq)), lp, lp)
+            if modes and row[8] != mode:
+                mode = str(row[8])
+                w.write(TRACTION_MODE, serialize_message(String(data=mode)), lp, lp)
             if extra_topics:
                 clock.clock.sec, clock.clock.nanosec = sec, nsec
                 w.write(CLOCK, serialize_message(clock), ln, ln)
@@ -153,10 +166,31 @@ def write_sample_bag(
                 w.write(SPEED, serialize_message(spd), ln, ln)
             if extra_topics:
                 js.header.stamp.sec, js.header.stamp.nanosec = sec, nsec
-                js.velocity = [v / 0.46, v / 0.46]
+                js.velocity = [float(row[6]), float(row[7])] if len(row) >= 8 else [v / 0.46, v / 0.46]
                 w.write(JOINT_STATES, serialize_message(js), ln, ln)
             while li < len(pending) and pending[li][0] <= ns:
                 w.write(ESTIMATE, serialize_message(Float64(data=pending[li][1])), ln, ln)
                 li += 1
             prev_ns = ns
     return Path(directory)
+
+
+def lockstep_rows(
+    scenario: Mapping[str, Any], *, duration: float, rate: float = 200.0
+) -> list[tuple[float | str, ...]]:
+    """Rows for :func:`write_sample_bag` (with ``extra_topics`` and ``modes``) of a lockstep run
+    of ``scenario`` (a scenario file's mapping; its ``duration`` simulated), repeated to
+    ``duration`` [s] on one time base: ``(t, yaw_rate, lat_acc, speed, torque, truth, omega_R,
+    omega_L, mode)``, the sensors, wheel speeds and controller state the graph would record.
+    Benchmarks: long bags from a short simulation."""
+    from wheelrail_monitor.estimator.pipeline import run_lockstep
+    from wheelrail_monitor.plant.scenario import scenario_from_mapping
+    from wheelrail_monitor.plant.wheelset_params import load_params
+
+    samples: list[Any] = []
+    run_lockstep(load_params(), scenario_from_mapping(scenario), imu=ImuModel(rate=rate), samples=samples)
+    base = [
+        (s.yaw_rate, s.lat_acc, s.speed, s.torque, s.true_adhesion, s.omega_R, s.omega_L, mode) for s, mode in samples
+    ]
+    n = int(round(duration * rate))
+    return [((k + 1) / rate, *base[k % len(base)]) for k in range(n)]
