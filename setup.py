@@ -39,7 +39,7 @@ setup(
     tests_require=["pytest"],
     entry_points={
         "console_scripts": [
-            "wheelrail-monitor = wheelrail_monitor.cli:main",
+            "wheelrail-monitor = wheelrail_monitor.cli:console",
             *NODE_SCRIPTS,
         ],
     },

@@ -90,17 +90,17 @@ def test_plot_worker_hands_the_plot_over_without_waiting(tmp_path: Path) -> None
 
 
 def test_process_entry_ends_fast_after_its_exit_functions(tmp_path: Path) -> None:
-    """``analyze`` run as the process's entry ends with ``os._exit`` (cli.FAST_EXIT): after its
-    outputs are written, its summary flushed into a pipe and the exit functions run; never
-    returning into the caller. The exit status is the command's."""
+    """``analyze`` run by the process entry (``cli.console``) ends with ``os._exit``
+    (cli.FAST_EXIT): after its outputs are written, its summary flushed into a pipe and the exit
+    functions run; never returning into the caller. The exit status is the command's."""
     rows = [((k + 1) / 200.0, 0.001 * math.sin(k / 7), 0.01 * math.cos(k / 5), 30.0, 100.0, 0.3) for k in range(800)]
     bag = write_sample_bag(tmp_path / "bag", rows, rate=200.0)
     code = (
         "import atexit, sys\n"
         "atexit.register(lambda: print('exit function ran'))\n"
-        "from wheelrail_monitor.cli import main\n"
+        "from wheelrail_monitor.cli import console\n"
         "sys.argv = ['wheelrail-monitor', 'analyze', *sys.argv[1:]]\n"
-        "main()\n"
+        "console()\n"
         "print('returned into the caller')\n"
     )
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")

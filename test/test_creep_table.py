@@ -141,13 +141,11 @@ def test_default_curves_do_not_import_scipy_optimize() -> None:
 
 
 def test_analyze_does_not_import_scipy_optimize(tmp_path: Path) -> None:
-    """The whole ``analyze`` of a shipped sample bag, default configuration."""
+    """The whole ``analyze`` of a shipped sample bag, default configuration (the CLI's main,
+    which returns: the process entry would end the process before the modules are listed)."""
     mods = _modules_after(
-        "import runpy, sys\n"
-        f"sys.argv = ['wheelrail-monitor', 'analyze', {str(REPO / 'bags' / 'sample_C_A')!r}, "
-        f"'--out', {str(tmp_path / 'out')!r}, '--force']\n"
-        "try:\n    runpy.run_module('wheelrail_monitor', run_name='__main__')\n"
-        "except SystemExit as e:\n    assert not e.code, e.code"
+        "from wheelrail_monitor.cli import main\n"
+        f"assert main(['analyze', {str(REPO / 'bags' / 'sample_C_A')!r}, '--out', {str(tmp_path / 'out')!r}]) == 0"
     )
     assert (tmp_path / "out" / "estimate.csv").is_file()
     assert "wheelrail_monitor.estimator.kalman" in mods and "scipy.optimize" not in mods

@@ -27,7 +27,7 @@ from wheelrail_monitor.ros.context import private_context
 from wheelrail_monitor.yamlio import load_yaml
 
 ROOT = Path(__file__).resolve().parent.parent
-CLI_SCRIPT = "wheelrail-monitor = wheelrail_monitor.cli:main"
+CLI_SCRIPT = "wheelrail-monitor = wheelrail_monitor.cli:console"
 
 
 def _setup_kwargs(monkeypatch: pytest.MonkeyPatch) -> dict[str, Any]:
@@ -50,7 +50,7 @@ def test_the_installed_console_scripts_are_the_registry() -> None:
     """What ``pip install -e .`` (``make``) installed: reinstall after changing the registry."""
     eps = importlib.metadata.distribution(PACKAGE).entry_points
     installed = {e.name: e.value for e in eps if e.group == "console_scripts"}
-    assert installed == {"wheelrail-monitor": "wheelrail_monitor.cli:main"} | {
+    assert installed == {"wheelrail-monitor": "wheelrail_monitor.cli:console"} | {
         n.name: f"{n.module}:main" for n in NODES.values()
     }
 

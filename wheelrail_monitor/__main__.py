@@ -1,5 +1,5 @@
 """``python -m wheelrail_monitor`` is the ``wheelrail-monitor`` console script."""
 
-from wheelrail_monitor.cli import main
+from wheelrail_monitor.cli import console
 
-raise SystemExit(main())
+console()

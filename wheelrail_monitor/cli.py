@@ -415,24 +415,28 @@ def _non_utf8(argv: Sequence[str]) -> str | None:
     return None
 
 
-#: Subcommands that end their process with ``os._exit`` once their outputs are closed, when
-#: :func:`main` is the process's entry (``argv`` None): the interpreter's teardown of numpy's,
-#: SciPy's and mcap's modules is ~30 ms of ``analyze``'s ~0.7 s on a 10-minute bag and serves nothing
-#: (``docs/analyze.md``, "Speed work"). The registered exit functions still run, and the streams
-#: are flushed.
+#: Subcommands whose process :func:`console` ends with ``os._exit`` once their outputs are
+#: closed: the interpreter's teardown of numpy's, SciPy's and mcap's modules is ~30 ms of
+#: ``analyze``'s ~0.7 s on a 10-minute bag and serves nothing (``docs/analyze.md``, "Speed
+#: work"). The registered exit functions still run, and the streams are flushed.
 FAST_EXIT = frozenset({"analyze"})
 
 
+def console() -> None:
+    """The process entry (the ``wheelrail-monitor`` console script, ``python -m
+    wheelrail_monitor``): :func:`main` on ``sys.argv``, then the process ends with its status."""
+    argv = sys.argv[1:]
+    rc = main(argv)
+    if argv and argv[0] in FAST_EXIT:
+        _exit_now(rc)
+    raise SystemExit(rc)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the console script; returns the exit status (or, for a command of
-    :data:`FAST_EXIT` run as the process's entry, ends the process with it)."""
-    entry = argv is None
+    """Parse ``argv`` (default ``sys.argv[1:]``), run the subcommand, return its exit status."""
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
-    rc = _main(args, argv)
-    if entry and args.command in FAST_EXIT:
-        _exit_now(rc)
-    return rc
+    return _main(args, argv)
 
 
 def _exit_now(rc: int) -> None:

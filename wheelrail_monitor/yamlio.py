@@ -99,7 +99,7 @@ class _Loader(_Strict, yaml.SafeLoader):
     * Nesting deeper than :data:`MAX_DEPTH` and documents whose aliases expand to more than
       :data:`MAX_NODES` nodes are refused before anything is built from them.
 
-    The pure-Python reference; :class:`_CLoader` does the same on libyaml where PyYAML has it.
+    The pure-Python reference; :class:`_CSafeLoader` does the same on libyaml where PyYAML has it.
     """
 
     _depth = 0
@@ -117,12 +117,12 @@ class _Loader(_Strict, yaml.SafeLoader):
         return _check_size(super().compose_document())
 
 
-#: PyYAML was built with libyaml (its wheels are): configuration files are parsed by :class:`_CLoader`.
+#: PyYAML was built with libyaml (its wheels are): configuration files are parsed by :class:`_CSafeLoader`.
 WITH_LIBYAML: bool = bool(getattr(yaml, "__with_libyaml__", False))
 
 if WITH_LIBYAML:
 
-    class _CLoader(_Strict, yaml.CSafeLoader):
+    class _CSafeLoader(_Strict, yaml.CSafeLoader):
         """:class:`_Loader` on libyaml's parser and composer (the package's fis.yaml in ~2 ms instead
         of ~15 ms; ``analyze`` reads three configuration files at every start): the same
         documents, values and errors. The nesting is checked on libyaml's event stream before it
@@ -159,7 +159,7 @@ _FLOAT_1_2 = re.compile(
     |\.(?:nan|NaN|NAN))$""",
     re.X,
 )
-_LOADERS: list[type[yaml.SafeLoader] | type[yaml.CSafeLoader]] = [_Loader, _CLoader] if WITH_LIBYAML else [_Loader]
+_LOADERS: list[type[yaml.SafeLoader] | type[yaml.CSafeLoader]] = [_Loader, _CSafeLoader] if WITH_LIBYAML else [_Loader]
 for _cls in _LOADERS:
     _cls.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT_1_2, list("-+0123456789."))
 
@@ -168,12 +168,12 @@ def parse_yaml(
     text: str, *, name: str = "<string>", error: type[ConfigError] = ConfigError, libyaml: bool = WITH_LIBYAML
 ) -> Any:
     """Parse YAML text safely (nothing in it is ever executed); errors name ``name``.
-    ``libyaml``: with :class:`_CLoader` (False: the pure-Python :class:`_Loader`, same result)."""
+    ``libyaml``: with :class:`_CSafeLoader` (False: the pure-Python :class:`_Loader`, same result)."""
     try:
         if not libyaml:
             return yaml.load(text, Loader=_Loader)  # noqa: S506 - _Loader is a SafeLoader
         _check_depth(text)
-        return yaml.load(text, Loader=_CLoader)  # noqa: S506 - _CLoader is a CSafeLoader
+        return yaml.load(text, Loader=_CSafeLoader)  # noqa: S506 - _CSafeLoader is a CSafeLoader
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
