@@ -118,3 +118,15 @@ def test_process_entry_ends_fast_after_its_exit_functions(tmp_path: Path) -> Non
     )
     assert again.returncode == 2 and again.stderr.count("\n") == 1 and "already exists" in again.stderr
     assert again.stdout.splitlines() == ["exit function ran"]
+
+
+def test_process_entry_under_a_profiler_ends_normally(tmp_path: Path) -> None:
+    """``python -m cProfile -m wheelrail_monitor analyze``: no fast exit under a profiler, so
+    the profile is printed after the command's output."""
+    rows = [((k + 1) / 200.0, 0.001 * math.sin(k / 7), 0.01 * math.cos(k / 5), 30.0, 100.0, 0.3) for k in range(400)]
+    bag = write_sample_bag(tmp_path / "bag", rows, rate=200.0)
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    cmd = [sys.executable, "-m", "cProfile", "-s", "tottime", "-m", "wheelrail_monitor", "analyze", str(bag)]
+    p = subprocess.run([*cmd, "--out", str(tmp_path / "out")], capture_output=True, text=True, env=env, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert "wrote: " in p.stdout and "function calls" in p.stdout.split("wrote: ")[1]

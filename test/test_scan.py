@@ -5,7 +5,9 @@ chunk named even when it is found by a read-ahead thread, no thread left behind.
 from __future__ import annotations
 
 import threading
+import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -133,3 +135,30 @@ def test_one_pass_with_modes_equals_the_generic_path(mode_bag: Path) -> None:
     merged = np.argsort(np.concatenate([wheels.key, modes.key]), kind="stable")
     ref = np.argsort(np.concatenate([ref_w.key, ref_m.key]), kind="stable")
     assert np.array_equal(merged, ref)
+
+
+@pytest.mark.parametrize("cap", [1, 1 << 30])
+def test_read_ahead_is_bounded_in_bytes(bag: Path, monkeypatch: pytest.MonkeyPatch, cap: int) -> None:
+    """Chunks larger than READ_AHEAD_BYTES are read one at a time (a bag of big chunks does not
+    fill memory with 32 of them); with room, both threads decompress at once. Same columns."""
+    real = columns._load_chunk
+    busy, most = [0], [0]
+    lock = threading.Lock()
+
+    def watched(*args: Any) -> Any:
+        with lock:
+            busy[0] += 1
+            most[0] = max(most[0], busy[0])
+        try:
+            time.sleep(0.002)  # long enough for the other thread to start one too, if allowed
+            return real(*args)
+        finally:
+            with lock:
+                busy[0] -= 1
+
+    monkeypatch.setattr(columns, "READ_AHEAD_BYTES", cap)
+    monkeypatch.setattr(columns, "_load_chunk", watched)
+    with BagReader(bag) as r:
+        got = read_columns(r, _wanted(r))
+        _same_columns(got, read_columns(r, _wanted(r), fast=False))
+    assert most[0] == (1 if cap == 1 else 2)

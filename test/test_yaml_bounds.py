@@ -16,7 +16,16 @@ from wheelrail_monitor.yamlio import MAX_DEPTH, MAX_NODES, WITH_LIBYAML, parse_y
 
 REPO = Path(__file__).resolve().parents[1]
 #: Both loaders: libyaml's (what runs where PyYAML has it) and the pure-Python reference.
-LOADERS = [pytest.param(True, id="libyaml"), pytest.param(False, id="python")]
+LOADERS = [
+    pytest.param(True, id="libyaml", marks=pytest.mark.skipif(not WITH_LIBYAML, reason="PyYAML without libyaml")),
+    pytest.param(False, id="python"),
+]
+
+
+def _block(levels: int, leaf: str = "1") -> str:
+    """``levels`` nested block mappings (``k0:``, ``k1:`` ...), the innermost with ``leaf: <leaf>``."""
+    lines = [f"{'  ' * i}k{i}:" for i in range(levels - 1)]
+    return "\n".join([*lines, f"{'  ' * (levels - 1)}leaf: {leaf}"]) + "\n"
 
 
 def _bomb(levels: int = 9, width: int = 10) -> str:
@@ -62,6 +71,22 @@ def test_the_two_loaders_agree() -> None:
     texts += ["a: 8.0e6\nb: 1e-3\nc: .5\nd: 1_000\ne: -.inf\nf: 0x10\ng: 1.5.2\nh: yes\n", "- [1, {a: b}]\n"]
     for text in texts:
         assert parse_yaml(text, libyaml=True) == parse_yaml(text, libyaml=False)
+    # the depth bound counts every node, a collection's scalars and aliases one level below it
+    nested = ["a: " + "[" * n + "1" + "]" * n + "\n" for n in (MAX_DEPTH - 2, MAX_DEPTH - 1, MAX_DEPTH)]
+    nested += [_block(n) for n in (MAX_DEPTH - 2, MAX_DEPTH - 1, MAX_DEPTH, 1000)]
+    nested += ["x: &x 1\na: " + "[" * (MAX_DEPTH - 1) + "*x" + "]" * (MAX_DEPTH - 1) + "\n"]
+    for text in nested:
+        outcome = []
+        for libyaml in (True, False):
+            try:
+                outcome.append(("ok", parse_yaml(text, name="d.yaml", libyaml=libyaml)))
+            except ConfigError as exc:
+                outcome.append(("refused", str(exc)))
+        assert outcome[0] == outcome[1], (text[:80], outcome[0][1], outcome[1][1])
+    # the mapping, 62 lists and the scalar: 64 levels, taken; one list more, refused
+    assert parse_yaml(nested[0]) is not None
+    with pytest.raises(ConfigError, match="nesting deeper"):
+        parse_yaml(nested[1])
     for bad in ["a: [1, 2\n", "a: b: c\n", "a:\n\t- 1\n"]:
         with pytest.raises(ConfigError) as c_err:
             parse_yaml(bad, name="x.yaml", libyaml=True)

@@ -417,8 +417,10 @@ def _non_utf8(argv: Sequence[str]) -> str | None:
 
 #: Subcommands whose process :func:`console` ends with ``os._exit`` once their outputs are
 #: closed: the interpreter's teardown of numpy's, SciPy's and mcap's modules is ~30 ms of
-#: ``analyze``'s ~0.7 s on a 10-minute bag and serves nothing (``docs/analyze.md``, "Speed
-#: work"). The registered exit functions still run, and the streams are flushed.
+#: ``analyze``'s ~0.7 s on a 10-minute bag and serves nothing (``docs/analyze.md``, "Third
+#: round"). Other threads are joined, the registered exit functions run and the streams are
+#: flushed first; under a profiler or tracer (``python -m cProfile``, a debugger) the process
+#: ends normally, so that its report is written.
 FAST_EXIT = frozenset({"analyze"})
 
 
@@ -427,28 +429,43 @@ def console() -> None:
     wheelrail_monitor``): :func:`main` on ``sys.argv``, then the process ends with its status."""
     argv = sys.argv[1:]
     rc = main(argv)
-    if argv and argv[0] in FAST_EXIT:
+    if argv and argv[0] in FAST_EXIT and not _observed():
         _exit_now(rc)
     raise SystemExit(rc)
 
 
+def _observed() -> bool:
+    """A profiler, tracer or debugger watches this process (``sys.setprofile`` /
+    ``sys.settrace``, or a ``sys.monitoring`` tool: Python 3.12's cProfile and coverage)."""
+    monitoring = getattr(sys, "monitoring", None)
+    tools = [monitoring.get_tool(i) for i in range(6)] if monitoring is not None else []
+    return sys.getprofile() is not None or sys.gettrace() is not None or any(t is not None for t in tools)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Parse ``argv`` (default ``sys.argv[1:]``), run the subcommand, return its exit status."""
+    """Parse ``argv`` (default ``sys.argv[1:]``), run the subcommand, return its exit status
+    (usage errors and ``--help`` end in argparse's ``SystemExit``, as always)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
     return _main(args, argv)
 
 
 def _exit_now(rc: int) -> None:
-    """End the process with ``rc`` after the exit functions, without the interpreter's teardown."""
+    """End the process with ``rc`` without the interpreter's teardown: after joining the other
+    (non-daemon) threads, the exit functions (logging's shutdown among them) and the streams'
+    flush. A broken pipe at the flush is quiet, as everywhere in this command line."""
     import atexit
+    import threading
 
-    atexit._run_exitfuncs()  # logging's shutdown among them
-    try:
-        sys.stdout.flush()
-        sys.stderr.flush()
-    except (OSError, ValueError):  # a closed or broken pipe: nothing more can be said
-        rc = rc or 1
+    for t in threading.enumerate():
+        if t is not threading.current_thread() and not t.daemon:
+            t.join()
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a reader that went away, a closed stream: nothing to say it on
+            pass
     os._exit(rc)
 
 

@@ -123,28 +123,32 @@ WITH_LIBYAML: bool = bool(getattr(yaml, "__with_libyaml__", False))
 if WITH_LIBYAML:
 
     class _CSafeLoader(_Strict, yaml.CSafeLoader):
-        """:class:`_Loader` on libyaml's parser and composer (the package's fis.yaml in ~2 ms instead
-        of ~15 ms; ``analyze`` reads three configuration files at every start): the same
-        documents, values and errors. The nesting is checked on libyaml's event stream before it
-        composes anything (its composer recurses in C, where no Python limit would stop a deep
-        document), the expanded size on the composed nodes before anything is built."""
+        """:class:`_Loader` on libyaml's parser and composer (the package's fis.yaml in ~3 ms instead
+        of ~15 ms; ``analyze`` reads three configuration files at every start): the same values
+        and bounds (errors mostly at the same places, in libyaml's words: :func:`parse_yaml`).
+        The nesting is checked on libyaml's event stream before it composes anything (its
+        composer recurses in C, where no Python limit would stop a deep document), the expanded
+        size on the composed nodes before anything is built."""
 
         def get_single_node(self) -> Any:
             return _check_size(super().get_single_node())
 
 
 def _check_depth(text: str) -> None:
-    """Refuse ``text`` when its collections nest deeper than :data:`MAX_DEPTH` (libyaml's events;
-    libyaml's scanner, looking ahead, stops at its own limit of 1000 levels first, said the same way)."""
+    """Refuse ``text`` when its nodes nest deeper than :data:`MAX_DEPTH` (a node counted as
+    :class:`_Loader` counts it: a scalar or alias one level below its collection), at the
+    refused node's start, from libyaml's events. Before that, libyaml's scanner (looking ahead)
+    may stop at its own limit of 1000 flow levels: said the same way, at its place."""
     depth = 0
     try:
         for event in yaml.parse(text, Loader=yaml.CSafeLoader):
-            if isinstance(event, yaml.CollectionStartEvent):
-                depth += 1
-                if depth > MAX_DEPTH:
-                    raise _too_deep(event.start_mark)
-            elif isinstance(event, yaml.CollectionEndEvent):
+            if isinstance(event, yaml.CollectionEndEvent):
                 depth -= 1
+            elif isinstance(event, yaml.NodeEvent):  # a collection's start, a scalar, an alias
+                if depth + 1 > MAX_DEPTH:
+                    raise _too_deep(event.start_mark)
+                if isinstance(event, yaml.CollectionStartEvent):
+                    depth += 1
     except yaml.MarkedYAMLError as exc:
         if exc.problem == "exceeded maximum nesting depth":
             raise _too_deep(exc.problem_mark) from None
@@ -168,12 +172,16 @@ def parse_yaml(
     text: str, *, name: str = "<string>", error: type[ConfigError] = ConfigError, libyaml: bool = WITH_LIBYAML
 ) -> Any:
     """Parse YAML text safely (nothing in it is ever executed); errors name ``name``.
-    ``libyaml``: with :class:`_CSafeLoader` (False: the pure-Python :class:`_Loader`, same result)."""
+    ``libyaml``: with :class:`_CSafeLoader` where PyYAML has libyaml (False: the pure-Python
+    :class:`_Loader`: the same values and bounds; errors mostly at the same places, in each
+    parser's own words; libyaml also takes a tab after ``key:``, which PyYAML refuses)."""
     try:
-        if not libyaml:
+        if not (libyaml and WITH_LIBYAML):
             return yaml.load(text, Loader=_Loader)  # noqa: S506 - _Loader is a SafeLoader
         _check_depth(text)
         return yaml.load(text, Loader=_CSafeLoader)  # noqa: S506 - _CSafeLoader is a CSafeLoader
+    except UnicodeError as exc:  # libyaml on text that is not encodable (a lone surrogate)
+        raise error(f"{name}: malformed YAML: {type(exc).__name__}") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""

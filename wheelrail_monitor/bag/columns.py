@@ -347,8 +347,12 @@ class Consumer(Protocol):
 #: Bits of a position key above the byte (chunk index) and above the chunk (file index).
 KEY_CHUNK_SHIFT, KEY_FILE_SHIFT = 30, 56
 #: Chunks read and decompressed ahead of the gathering, by this many threads (zstd, zlib's CRC
-#: and file reads release the GIL: on 2 cores the decompression overlaps the gathers).
+#: and file reads release the GIL: on 2 cores the decompression overlaps the gathers): at most
+#: READ_AHEAD chunks and, beyond the first, READ_AHEAD_BYTES of their records (32 of this
+#: package's ~160 kB chunks: ~5 MB; 8 were too few, the gathers of a 4 MiB batch waited for
+#: them: docs/analyze.md, "Third round").
 READ_AHEAD, READ_THREADS = 32, 2
+READ_AHEAD_BYTES = 16 << 20
 
 
 def _load_chunk(fd: int, cidx: Any, path: Path) -> tuple[bytes, bytes]:
@@ -365,18 +369,25 @@ def _load_chunk(fd: int, cidx: Any, path: Path) -> tuple[bytes, bytes]:
 
 def _loaded(fd: int, chunks: Sequence[Any], path: Path, threads: int) -> Generator[tuple[bytes, bytes], None, None]:
     """:func:`_load_chunk` of each of ``chunks``, in order: read ahead by ``threads`` threads
-    (:data:`READ_AHEAD` chunks in flight), or in the calling thread for 0. Closing the iterator
-    early (an error of the caller) cancels what has not started and waits for what has."""
+    (:data:`READ_AHEAD` chunks, :data:`READ_AHEAD_BYTES`, in flight), or in the calling thread
+    for 0. Closing the iterator early (an error of the caller) cancels what has not started and
+    waits for what has."""
     if not threads:
         for cidx in chunks:
             yield _load_chunk(fd, cidx, path)
         return
     with ThreadPoolExecutor(threads) as pool:
         ahead: deque[Future[tuple[bytes, bytes]]] = deque()
+        inflight = 0  # records' bytes of the chunks in ``ahead``
         try:
             for i in range(len(chunks)):
                 while len(ahead) < READ_AHEAD and i + len(ahead) < len(chunks):
-                    ahead.append(pool.submit(_load_chunk, fd, chunks[i + len(ahead)], path))
+                    nxt = chunks[i + len(ahead)]
+                    if ahead and inflight + nxt.uncompressed_size > READ_AHEAD_BYTES:
+                        break
+                    ahead.append(pool.submit(_load_chunk, fd, nxt, path))
+                    inflight += nxt.uncompressed_size
+                inflight -= chunks[i].uncompressed_size
                 yield ahead.popleft().result()
         finally:
             for f in ahead:

@@ -147,6 +147,10 @@ def write_sample_bag(
                 w.write(TORQUE, serialize_message(wr), lp, lp)
             if TORQUE_CMD in want:
                 w.write(TORQUE_CMD, serialize_message(Float64(data=tq)), lp, lp)
+            if modes and len(row) < 9:
+                raise ValueError(
+                    f"write_sample_bag(modes=True): row {k} has {len(row)} fields, not the 9 of lockstep_rows"
+                )
             if modes and row[8] != mode:
                 mode = str(row[8])
                 w.write(TRACTION_MODE, serialize_message(String(data=mode)), lp, lp)
