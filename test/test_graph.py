@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
+from graphrun import floats, run, scenario_files
 from rclpy.serialization import deserialize_message
-from std_msgs.msg import Float64
 
 from wheelrail_monitor.bag import BagReader
 from wheelrail_monitor.estimator.pipeline import run_lockstep
@@ -39,30 +39,12 @@ def domain_processes(domain: int) -> list[int]:
 
 
 def files(tmp_path: Path) -> tuple[Path, Path]:
-    sc = tmp_path / "two_curves.yaml"
-    sc.write_text(yaml.safe_dump(SCENARIO))
-    params = tmp_path / "test_params.yaml"
-    # A generous torque-reply timeout: on a loaded CI machine a late reply must not change the run.
     # estimator: fis: this test is of the paper's FIS path (the at-limit one: test_graph_limit.py)
-    params.write_text(
-        yaml.safe_dump(
-            {
-                "wheelset_sim": {"ros__parameters": {"torque_timeout": 5.0}},
-                "fis_estimator": {"ros__parameters": {"estimator": "fis"}},
-            }
-        )
-    )
-    return sc, params
-
-
-def run(args: list[str], timeout: float = 120.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "wheelrail_monitor", "run", *args], capture_output=True, text=True, timeout=timeout
-    )
+    return scenario_files(tmp_path, SCENARIO, "two_curves", estimator="fis")
 
 
 def estimates(bag: Path) -> np.ndarray:
-    return np.array([deserialize_message(m.data, Float64).data for m in BagReader(bag).messages([ESTIMATE])])
+    return floats(bag, ESTIMATE)
 
 
 def lockstep_estimates(scenario: Path) -> tuple[np.ndarray, np.ndarray]:

@@ -16,14 +16,12 @@ knows the true load from the start (the bound window, 0.25 s, forgets that by 0.
 from __future__ import annotations
 
 import io
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 from geometry_msgs.msg import Vector3Stamped
+from graphrun import REALISTIC_DRIVE, run_both_ways, scenario_files, values
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import Bool, Float64
 
@@ -33,38 +31,12 @@ from wheelrail_monitor.estimator.pipeline import run_lockstep
 from wheelrail_monitor.interface import AT_LIMIT, ESTIMATE, ESTIMATE_INTERVAL, ESTIMATE_STAMPED, LOWER_BOUND, VALID
 from wheelrail_monitor.plant.scenario import load_scenario
 from wheelrail_monitor.plant.wheelset_params import load_params
-from wheelrail_monitor.ros.proctree import with_env as marked_processes
 
 pytestmark = pytest.mark.graph
 
-SCENARIO = {
-    "duration": 8.0,
-    "speed": 30.0,
-    "seed": 13,
-    "segments": [{"start": 0.0, "curve": "C_A"}, {"start": 4.0, "curve": "C_C"}],
-    "demand": [
-        {"start": 0.0, "traction": 0.6},  # above dry rail: anti-slip at the limit
-        {"start": 2.5, "traction": 0.22},  # part traction; on C_C from 4 s: at the limit again
-        {"start": 5.5, "brake": 0.5},  # wheel-slide protection on C_C
-    ],
-    "vehicle": {"axle_load_factor": 1.08, "wheel_radius_factor": 0.99},
-    "sensors": {
-        "gyro_bias": 0.002,
-        "accel_bias": 0.03,
-        "torque_gain": 1.02,
-        "torque_offset": 30.0,
-        "speed_gain": 1.01,
-        "axle_load_topic": True,
-    },
-}
+SCENARIO = {**REALISTIC_DRIVE, "seed": 13}
 #: Outputs at the start that may differ (the load topic's first message comes at 0.05 s).
 START_OUTPUTS = 6
-
-
-def run(args: list[str], timeout: float = 180.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "wheelrail_monitor", "run", *args], capture_output=True, text=True, timeout=timeout
-    )
 
 
 def stamped(bag: Path, topic: str) -> dict[int, tuple[float, float, float]]:
@@ -73,10 +45,6 @@ def stamped(bag: Path, topic: str) -> dict[int, tuple[float, float, float]]:
         v = deserialize_message(m.data, Vector3Stamped)
         out[round((v.header.stamp.sec + 1e-9 * v.header.stamp.nanosec) * 20.0)] = (v.vector.x, v.vector.y, v.vector.z)
     return out
-
-
-def values(bag: Path, topic: str, kind: type) -> list[float]:
-    return [deserialize_message(m.data, kind).data for m in BagReader(bag).messages([topic])]
 
 
 def check_bag(bag: Path, sc_file: Path) -> None:
@@ -125,16 +93,5 @@ def check_bag(bag: Path, sc_file: Path) -> None:
 
 
 def test_graph_single_process_and_lockstep_agree_on_the_limit_estimator(tmp_path: Path, ros_domain: int) -> None:
-    sc = tmp_path / "limit.yaml"
-    sc.write_text(yaml.safe_dump(SCENARIO))
-    params = tmp_path / "test_params.yaml"
-    # A generous torque-reply timeout: on a loaded machine a late reply must not change the run.
-    params.write_text(yaml.safe_dump({"wheelset_sim": {"ros__parameters": {"torque_timeout": 5.0}}}))
-    for mode, extra in (("graph", []), ("single", ["--single-process"])):
-        bag = tmp_path / mode
-        p = run(
-            ["--scenario", str(sc), "--params", str(params), "--speedup", "4", "--quiet", "--record", str(bag), *extra]
-        )
-        assert p.returncode == 0, p.stderr[-3000:]
-        check_bag(bag, sc)
-    assert marked_processes("ROS_DOMAIN_ID", str(ros_domain)) == []
+    sc, params = scenario_files(tmp_path, SCENARIO, "limit")
+    run_both_ways(tmp_path, sc, params, ros_domain, check_bag)

@@ -13,76 +13,25 @@ window) may differ by round-off on which side of 0 they land, and a rule fires o
 from __future__ import annotations
 
 import math
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-import yaml
 from geometry_msgs.msg import Vector3Stamped, WrenchStamped
+from graphrun import REALISTIC_DRIVE, floats, run_both_ways, scenario_files
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import NavSatFix
-from std_msgs.msg import Float64
 
 from wheelrail_monitor.bag import BagReader
 from wheelrail_monitor.estimator.pipeline import run_lockstep
 from wheelrail_monitor.interface import AXLE_LOAD, DEMAND, ESTIMATE, ESTIMATE_STAMPED, GNSS_FIX, TORQUE, TRUE_ADHESION
 from wheelrail_monitor.plant.scenario import load_scenario
 from wheelrail_monitor.plant.wheelset_params import load_params
-from wheelrail_monitor.ros.proctree import with_env as marked_processes
 
 pytestmark = pytest.mark.graph
 
-SCENARIO = {
-    "duration": 8.0,
-    "speed": 30.0,
-    "seed": 11,
-    "segments": [{"start": 0.0, "curve": "C_A"}, {"start": 4.0, "curve": "C_C"}],
-    "demand": [
-        {"start": 0.0, "traction": 0.6},  # above dry rail: anti-slip at the limit
-        {"start": 2.5, "traction": 0.22},  # part traction; on C_C from 4 s: at the limit again
-        {"start": 5.5, "brake": 0.5},  # wheel-slide protection on C_C
-    ],
-    "vehicle": {"axle_load_factor": 1.08, "wheel_radius_factor": 0.99},
-    "sensors": {
-        "gyro_bias": 0.002,
-        "accel_bias": 0.03,
-        "torque_gain": 1.02,
-        "torque_offset": 30.0,
-        "speed_gain": 1.01,
-        "axle_load_topic": True,
-    },
-    "route": {"latitude": 52.2, "longitude": 0.12, "heading": 45.0},
-}
-
-
-def files(tmp_path: Path) -> tuple[Path, Path]:
-    sc = tmp_path / "realistic.yaml"
-    sc.write_text(yaml.safe_dump(SCENARIO))
-    params = tmp_path / "test_params.yaml"
-    # A generous torque-reply timeout: on a loaded CI machine a late reply must not change the run.
-    # estimator: fis: this test is of the paper's FIS path (the at-limit one: test_graph_limit.py)
-    params.write_text(
-        yaml.safe_dump(
-            {
-                "wheelset_sim": {"ros__parameters": {"torque_timeout": 5.0}},
-                "fis_estimator": {"ros__parameters": {"estimator": "fis"}},
-            }
-        )
-    )
-    return sc, params
-
-
-def run(args: list[str], timeout: float = 180.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "wheelrail_monitor", "run", *args], capture_output=True, text=True, timeout=timeout
-    )
-
-
-def floats(bag: Path, topic: str) -> np.ndarray:
-    return np.array([deserialize_message(m.data, Float64).data for m in BagReader(bag).messages([topic])])
+SCENARIO = {**REALISTIC_DRIVE, "seed": 11, "route": {"latitude": 52.2, "longitude": 0.12, "heading": 45.0}}
 
 
 def stamp_index(msg: Any, rate: float) -> int:
@@ -125,12 +74,6 @@ def check_bag(bag: Path, sc_file: Path) -> None:
 
 
 def test_graph_single_process_and_lockstep_agree_on_a_realistic_scenario(tmp_path: Path, ros_domain: int) -> None:
-    sc, params = files(tmp_path)
-    for mode, extra in (("graph", []), ("single", ["--single-process"])):
-        bag = tmp_path / mode
-        p = run(
-            ["--scenario", str(sc), "--params", str(params), "--speedup", "4", "--quiet", "--record", str(bag), *extra]
-        )
-        assert p.returncode == 0, p.stderr[-3000:]
-        check_bag(bag, sc)
-    assert marked_processes("ROS_DOMAIN_ID", str(ros_domain)) == []
+    # estimator: fis: this test is of the paper's FIS path (the at-limit one: test_graph_limit.py)
+    sc, params = scenario_files(tmp_path, SCENARIO, "realistic", estimator="fis")
+    run_both_ways(tmp_path, sc, params, ros_domain, check_bag)
