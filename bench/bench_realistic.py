@@ -503,6 +503,11 @@ def splice(doc: str, section: str) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--set", choices=[*SETS, "all"], default="all")
+    ap.add_argument(
+        "--seeds",
+        metavar="FIRST-LAST",
+        help="instead of --set: a fresh draw like held-out's, seeds FIRST..LAST (scenarios never looked at)",
+    )
     ap.add_argument("--quick", action="store_true", help="first 6 scenarios of each set, 10 s each")
     ap.add_argument("--failures", action="store_true", help="list every failing output run / stretch")
     ap.add_argument("--early", choices=list(EARLY_SETS), help="only the early-warning study on this set")
@@ -513,6 +518,10 @@ def main() -> None:
         early(p, a.early)
         return
     names = list(SETS) if a.set == "all" else [a.set]
+    if a.seeds:
+        first, _, last = a.seeds.partition("-")
+        SETS["fresh"] = list(range(int(first), int(last or first) + 1))
+        names = ["fresh"]
     print(f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}, load {os.getloadavg()[0]:.2f}")
     results = {}
     for name in names:

@@ -128,3 +128,17 @@ def test_unwritable_output_is_one_line_and_exit_2(tmp_path: Path, capsys: pytest
     assert main(["--out", str(blocker / "sub"), "--quick"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("report: cannot write to") and str(blocker / "sub") in err[0]
+
+
+def test_regeneration_keeps_the_realistic_block_and_the_findings(tmp_path: Path) -> None:
+    from wheelrail_monitor.devtools.report import carry_over
+
+    old = tmp_path / "results.md"
+    blocks = [
+        "<!-- realistic:begin -->\n## Realistic operation\ngenerated\n<!-- realistic:end -->",
+        "<!-- findings:begin -->\n### A fresh draw\nby hand\n<!-- findings:end -->",
+    ]
+    old.write_text(f"# Results\nold tables\n\n{blocks[0]}\n\n{blocks[1]}\n\n## Reproduce\nold\n")
+    new = carry_over(old, "# Results\nnew tables\n\n## Reproduce\nnew\n")
+    assert new == f"# Results\nnew tables\n\n{blocks[0]}\n\n{blocks[1]}\n\n## Reproduce\nnew\n"
+    assert carry_over(tmp_path / "none.md", "x\n## Reproduce\n") == "x\n## Reproduce\n"

@@ -693,17 +693,28 @@ def generate(
         "",
     ]
     path = out / "results.md"
-    text = "\n".join(md)
-    kept = _kept_block(path, "realistic")  # written by bench/bench_realistic.py: carried over
-    if kept:
-        k = text.find("## Reproduce")
-        text = text[:k] + kept + "\n\n" + text[k:]
-    path.write_text(text, encoding="utf-8")
+    path.write_text(carry_over(path, "\n".join(md)), encoding="utf-8")
     est_doc = out / "estimator.md"
     if est_doc.is_file() and _splice(est_doc, "sweep", _sweep_md(sweep, st)[4:-1], now):
         say(f"updated the sweep table in {est_doc}")
     say(f"wrote {path}")
     return path
+
+
+#: Blocks of an existing results.md that a regeneration carries over, in this order: the
+#: realistic-operation block bench/bench_realistic.py writes, and the hand-written findings beside
+#: it (measurements of other runs, with their causes).
+KEPT_BLOCKS = ("realistic", "findings")
+
+
+def carry_over(doc: Path, text: str) -> str:
+    """``text`` (a new results.md) with the :data:`KEPT_BLOCKS` of the existing ``doc`` put
+    before its "## Reproduce" section."""
+    kept = "\n\n".join(b for b in (_kept_block(doc, name) for name in KEPT_BLOCKS) if b)
+    if not kept:
+        return text
+    k = text.find("## Reproduce")
+    return text[:k] + kept + "\n\n" + text[k:]
 
 
 def _kept_block(doc: Path, name: str) -> str:
