@@ -370,8 +370,9 @@ def markdown(
         "load 0.85-1.15 with `/vehicle/axle_load`, speed and torque gain 0.97-1.03, radius 0.98-1.02, gyro bias "
         "up to 0.005 rad/s, accelerometer bias up to 0.05 m/s^2; 14-18 s each. `tuning` (seeds 1-6) is the only "
         "set looked at while choosing the defaults; `held-out` (1001-1036) was not tuned on, but one change "
-        "was made after seeing its one failure (below); `confirm` (3001-3036, drawn the same way) was run once, "
-        "after the last change; `coverage` (2001-2012) has no load topic and the load 15 % off. Scored: every "
+        "was made after seeing its one failure (below); `confirm` (3001-3036, drawn the same way) was run once "
+        "after that change, and again after a second change to the controller made on seeing a larger fresh draw "
+        "(below); `coverage` (2001-2012) has no load topic and the load 15 % off. Scored: every "
         "20 Hz output outside 2.5 s after any change of condition or demand (and the first 2.5 s); the truth is "
         "the peak adhesion of the curve in force; 'at the limit' is a demand whose force exceeds the peak force "
         f"by {100 * LIMIT_MARGIN:.0f} % (true load, radius, torque gain; braking: plus the wheelset's spin-down), "
@@ -421,6 +422,16 @@ def markdown(
         "0.03 of the truth but below its interval: the budget's `peak_distance` (1 %) does not cover a controller "
         "that stops short of the peak, and nothing the wheelset measures without knowing the curve tells such a "
         "hold from the peak. A controller matter (a false peak after a drop under part traction), reported.",
+        "",
+        '**A second change, after a larger fresh draw (2026-12-15; see "A larger fresh draw" below).** Seeds '
+        "7037-7336 had 26 outputs off by more than 0.03, all in one braking at 12 m/s whose wheel-slide "
+        "protection held 65-79 % of the peak: the rail changed during its seek, and its hold was never armed "
+        "(the steadiness test counted the wheelset's deceleration with the braking train as a transient), so "
+        "the change detector never saw the adhesion fall away from the held value. The controller now counts "
+        "only the wheelset's angular acceleration beyond rolling with the vehicle "
+        "(`TractionController`, HOLD arming). The sets above were re-run after it (`held-out` max error "
+        "0.027 -> 0.019, 2486 -> 2498 published), and a new draw, seeds 8001-8300, was run once before and "
+        "once after it.",
         "",
     ]
     for name in ("held-out", "confirm"):
@@ -473,7 +484,8 @@ def markdown(
             f"| {d.scored_published} | {_pct(d.covered, d.scored_published)} | "
             f"{_pct(d.covered_2s, d.scored_published)} | {_pct(d.covered_1s, d.scored_published)} | {d.max_err:.3f} |",
             "",
-            "With the load 15 % off the estimate is 15 % off (up to 0.07 here): the accuracy targets hold only with "
+            f"With the load 15 % off the estimate is 15 % off (up to {d.max_err:.2f} here): the accuracy targets hold "
+            "only with "
             "the load measured; without it the estimate is published with its interval, which the 15 % load "
             "entry of the budget makes wide enough (the interval is the sum of the budget's bounds, so it covers "
             "whenever every error is within its entry). The 1-sigma treats each entry as a uniform error over its "

@@ -176,3 +176,34 @@ def test_a_joining_controller_with_noisy_wheel_speeds_does_not_keep_the_torque_o
     assert joined_at is not None and JOIN_MAX_WAIT <= joined_at <= JOIN_MAX_WAIT + 0.5
     # this much noise costs the seeker itself: 94 % of the peak here, 82 % from a start at rest
     assert np.mean([s.adhesion_used for s in samples[-200:]]) >= 0.9 * c.peak_adhesion
+
+
+@pytest.mark.parametrize("change", [0.3, 0.42])
+def test_wsp_hold_on_a_rail_that_changed_during_the_seek_is_left(change: float) -> None:
+    """Braking 0.52 from 12.7 m/s; the rail drops from 0.258 to 0.141 while wheel-slide
+    protection seeks (held-out draw, seed 7038). The seeker takes the drop for the peak and holds
+    its creepage; the hold must be armed although the wheelset decelerates with the train (its
+    angular acceleration is rolling, not a transient), so that the change detector sees the
+    adhesion is not the held one and the seek starts again, to the new rail's peak. Before:
+    holds at 0.067 and 0.097 (48 / 69 % of the peak), the second published as the limit."""
+    from wheelrail_monitor.estimator.pipeline import run_lockstep
+
+    sc = scenario_from_mapping(
+        {
+            "duration": 6.0,
+            "speed": 12.7,
+            "seed": 3,
+            "curves": {"dry": {"peak_adhesion": 0.258}, "wet": {"peak_adhesion": 0.141}},
+            "segments": [{"start": 0.0, "curve": "dry"}, {"start": change, "curve": "wet"}],
+            "demand": [{"start": 0.0, "brake": 0.52}],
+        }
+    )
+    samples: list[tuple[Sample, str]] = []
+    r = run_lockstep(load_params(), sc, samples=samples)
+    late = [(s, m) for s, m in samples if s.t > 3.0]
+    assert all(m == "brake_limit:hold" for _, m in late)
+    used = np.array([-s.adhesion_used for s, _ in late])
+    assert used.min() > 0.95 * 0.141 and late[-1][0].speed < 9.0  # held at the peak while slowing
+    assert r.limit is not None
+    est = r.limit.estimate[(r.limit.t > 3.0) & np.isfinite(r.limit.estimate)]
+    assert len(est) > 40 and np.max(np.abs(est - 0.141)) < 0.01

@@ -220,6 +220,8 @@ class TractionController:
         self._t: float | None = None
         self._w: float | None = None
         self._wdot = 0.0
+        self._speed: float | None = None
+        self._vdot = 0.0
         self._change_since: float | None = None
         self.offset = 0.0
         self.demand: float | None = None
@@ -267,6 +269,7 @@ class TractionController:
         w = 0.5 * (omega_R + omega_L)
         if self._t is None or self._w is None:
             self._t, self._w = t, w
+            self._speed = speed
             v0 = max(speed, 1.0)
             c0 = (p.r0 * w - v0) / v0
             if not self._joining and self.torque == 0.0 and math.isfinite(c0):
@@ -283,9 +286,13 @@ class TractionController:
         creep = (p.r0 * w - v) / v
         self.demand = demand
 
-        # Adhesion observer from the drive side.
+        # Adhesion observer from the drive side; the vehicle's acceleration through the same
+        # filter (a wheelset rolling with a braking or accelerating train is not a transient).
         a = dt / (k.observer_tau + dt)
         self._wdot += a * ((w - self._w) / dt - self._wdot)
+        if self._speed is not None and math.isfinite(speed):
+            self._vdot += a * ((speed - self._speed) / dt - self._vdot)
+        self._speed = speed
         inertia = p.I_R + p.I_L
         self._t, self._w = t, w
         if self._joining and not self._join(t, dt, creep):
@@ -472,7 +479,11 @@ class TractionController:
         # HOLD: reach the target, settle, take the held adhesion, then watch for a change.
         there = self._slew(dt)
         if not self._armed:
-            inertial = abs(self.mu_hat - self._sigma * self.torque / (self.p.axle_load * self.p.r0))
+            # the wheelset's angular acceleration beyond rolling with the vehicle, as adhesion: a
+            # transient that mu_hat carries (a hold in braking decelerates with the train at
+            # ~1 m/s^2 without any: counting that, WSP holds were never armed, so never left)
+            p = self.p
+            inertial = abs((p.I_R + p.I_L) * (self._wdot - self._vdot / p.r0)) / (p.axle_load * p.r0)
             if (
                 there
                 and abs(creep - self.s_ref) <= k.track_tolerance
