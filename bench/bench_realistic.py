@@ -371,7 +371,7 @@ def markdown(
         "up to 0.005 rad/s, accelerometer bias up to 0.05 m/s^2; 14-18 s each. `tuning` (seeds 1-6) is the only "
         "set looked at while choosing the defaults; `held-out` (1001-1036) was not tuned on, but one change "
         "was made after seeing its one failure (below); `confirm` (3001-3036, drawn the same way) was run once "
-        "after that change, and again after a second change to the controller made on seeing a larger fresh draw "
+        "after that change, and again after two changes to the controller made on seeing a larger fresh draw "
         "(below); `coverage` (2001-2012) has no load topic and the load 15 % off. Scored: every "
         "20 Hz output outside 2.5 s after any change of condition or demand (and the first 2.5 s); the truth is "
         "the peak adhesion of the curve in force; 'at the limit' is a demand whose force exceeds the peak force "
@@ -423,15 +423,16 @@ def markdown(
         "that stops short of the peak, and nothing the wheelset measures without knowing the curve tells such a "
         "hold from the peak. A controller matter (a false peak after a drop under part traction), reported.",
         "",
-        '**A second change, after a larger fresh draw (2026-12-15; see "A larger fresh draw" below).** Seeds '
-        "7037-7336 had 26 outputs off by more than 0.03, all in one braking at 12 m/s whose wheel-slide "
-        "protection held 65-79 % of the peak: the rail changed during its seek, and its hold was never armed "
-        "(the steadiness test counted the wheelset's deceleration with the braking train as a transient), so "
-        "the change detector never saw the adhesion fall away from the held value. The controller now counts "
-        "only the wheelset's angular acceleration beyond rolling with the vehicle "
-        "(`TractionController`, HOLD arming). The sets above were re-run after it (`held-out` max error "
-        "0.027 -> 0.019, 2486 -> 2498 published), and a new draw, seeds 8001-8300, was run once before and "
-        "once after it.",
+        "**Two more changes, after a larger fresh draw (2026-12-15; see 'A larger fresh draw' below).** "
+        "Seeds 7001-7336 and 8001-8300 had holds of the controller short of the peak after the rail changed "
+        "during a seek (seed 7038: 26 outputs off by more than 0.03; 8024: 31). (1) A wheel-slide protection "
+        "hold was never armed: the steadiness test counted the wheelset's deceleration with the braking train "
+        "as a transient, so the change detector never saw the adhesion fall away; it now counts only the "
+        "angular acceleration beyond rolling with the vehicle. (2) A hold that settles more than 10 % below the "
+        "maximum that ended its seek (`PiTuning.peak_mismatch`) was found on a rail that has gone: the seek "
+        "goes on from there. The sets above were re-run after them (`held-out` max error 0.027 -> 0.019, 2486 "
+        "-> 2498 published; the others unchanged), and a new draw, seeds 9001-9300, was run once with the "
+        "controller before and once after.",
         "",
     ]
     for name in ("held-out", "confirm"):

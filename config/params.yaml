@@ -99,6 +99,7 @@ traction_pi:
     restart_fraction: 0.5       # seeking restarts from this fraction of the creepage
     slew_rate: 1.0              # rate of reference moves [1/s]
     settle_time: 0.15           # time before the change detector is armed [s]
+    peak_mismatch: 0.1          # a hold settled this fraction below the seek's maximum seeks again
     mu_filter_tau: 0.03         # low-pass of the observed adhesion [s]
     observer_tau: 0.01          # wheel-acceleration filter of the observer [s]
     max_creep: 0.15             # creepage reference limit

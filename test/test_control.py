@@ -95,7 +95,8 @@ def test_backward_time_keeps_torque() -> None:
 
 
 @pytest.mark.parametrize(
-    "bad", [{"crossover": 0.0}, {"ramp_rate": -1.0}, {"restart_fraction": 1.5}, {"settle_time": -0.1}]
+    "bad",
+    [{"crossover": 0.0}, {"ramp_rate": -1.0}, {"restart_fraction": 1.5}, {"settle_time": -0.1}, {"peak_mismatch": 1.0}],
 )
 def test_tuning_validation(bad: dict) -> None:
     with pytest.raises(ValueError, match=next(iter(bad))):
@@ -105,10 +106,10 @@ def test_tuning_validation(bad: dict) -> None:
 
 
 def restarted(
-    name: str, radius: float, hold: float, *, at_rest: bool, t_kill: float = 4.0
+    name: str, radius: float, hold: float, *, at_rest: bool, t_kill: float = 4.0, tuning: PiTuning | None = None
 ) -> tuple[list[Sample], TractionController]:
     """A controller killed at ``t_kill`` at the peak: its last torque stays on the wheelset for
-    ``hold`` s, then a fresh controller (``reset(at_rest=...)``) takes over for 6 s."""
+    ``hold`` s, then a fresh controller (``reset(at_rest=...)``, ``tuning``) takes over for 6 s."""
     p = load_params()
     sc = replace(
         one_curve(builtin_curves()[name], 30.0, duration=t_kill + hold + 6.0),
@@ -121,7 +122,7 @@ def restarted(
         s = sim.step(torque)
         samples.append(s)
         if s.t >= t_kill + hold and s.t - sim.dt < t_kill + hold:
-            ctl = TractionController(p)
+            ctl = TractionController(p, tuning=tuning)
             ctl.reset(at_rest=at_rest)
         if s.t < t_kill or s.t >= t_kill + hold:
             torque = ctl.update(s.t, s.omega_R, s.omega_L, s.speed)
@@ -147,11 +148,16 @@ def test_a_controller_joining_a_running_drive_finds_the_peak_again(name: str, ra
 
 
 def test_a_first_sample_under_torque_taken_as_at_rest_moves_the_hold_below_the_peak() -> None:
-    """Why ``at_rest=False`` exists: the old restart took C_B's peak creepage for the offset."""
+    """Why ``at_rest=False`` exists: the old restart took C_B's peak creepage for the offset and,
+    without the re-seek of a hold settled below the seek's maximum (``peak_mismatch``, here made
+    all but inert), held below the peak; that re-seek now also rescues such a hold."""
     c = builtin_curves()["C_B"]
-    samples, ctl = restarted("C_B", 1.0, 0.5, at_rest=True)
+    samples, ctl = restarted("C_B", 1.0, 0.5, at_rest=True, tuning=PiTuning(peak_mismatch=0.99))
     assert ctl.offset == pytest.approx(c.peak_creep, rel=0.1)
     assert np.mean([s.adhesion_used for s in samples[-200:]]) < 0.9 * c.peak_adhesion
+    samples, ctl = restarted("C_B", 1.0, 0.5, at_rest=True)
+    assert ctl.offset == pytest.approx(c.peak_creep, rel=0.1)  # still wrong ...
+    assert np.mean([s.adhesion_used for s in samples[-200:]]) > 0.97 * c.peak_adhesion  # ... but left
 
 
 def test_a_joining_controller_with_noisy_wheel_speeds_does_not_keep_the_torque_off() -> None:
@@ -207,3 +213,33 @@ def test_wsp_hold_on_a_rail_that_changed_during_the_seek_is_left(change: float) 
     assert r.limit is not None
     est = r.limit.estimate[(r.limit.t > 3.0) & np.isfinite(r.limit.estimate)]
     assert len(est) > 40 and np.max(np.abs(est - 0.141)) < 0.01
+
+
+@pytest.mark.parametrize("kind", ["traction", "brake"])
+def test_a_hold_settled_below_the_seeks_maximum_seeks_again(kind: str) -> None:
+    """At 29.8 m/s, 0.5 of the load in traction or braking; the rail drops from 0.281 to 0.172
+    0.35 s in, while the seek climbs (held-out draw, seed 8024). The drop ends the seek; the hold
+    settles steadily, 19 % below the maximum the seek saw: that maximum was the old rail's, and
+    the held creepage is on the rising side of the new curve (PiTuning.peak_mismatch). The
+    controller seeks on and holds the new peak. Before: holds at 0.139 (traction, published as
+    the limit) or re-seeks only by chance (braking)."""
+    from wheelrail_monitor.estimator.pipeline import run_lockstep
+
+    sc = scenario_from_mapping(
+        {
+            "duration": 4.0,
+            "speed": 29.8,
+            "seed": 3,
+            "curves": {"dry": {"peak_adhesion": 0.281}, "wet": {"peak_adhesion": 0.172}},
+            "segments": [{"start": 0.0, "curve": "dry"}, {"start": 0.35, "curve": "wet"}],
+            "demand": [{"start": 0.0, kind: 0.5}],
+        }
+    )
+    samples: list[tuple[Sample, str]] = []
+    r = run_lockstep(load_params(), sc, samples=samples)
+    late = [(s, m) for s, m in samples if s.t > 2.0]
+    assert {m for _, m in late} == {f"{kind}_limit:hold"}
+    assert min(abs(s.adhesion_used) for s, _ in late) > 0.95 * 0.172
+    assert r.limit is not None
+    est = r.limit.estimate[(r.limit.t > 2.0) & np.isfinite(r.limit.estimate)]
+    assert len(est) > 30 and np.max(np.abs(est - 0.172)) < 0.01

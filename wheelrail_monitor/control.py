@@ -84,6 +84,9 @@ class PiTuning:
         Rate at which s_ref moves to a HOLD or BACKOFF target [1/s] (capped like the ramp).
     settle_time : float
         Time after entering HOLD before the change detector may be armed [s].
+    peak_mismatch : float
+        A HOLD whose settled adhesion is more than this fraction below the maximum that ended
+        SEEK was found on another rail (it changed during the seek): SEEK again, from there [-].
     mu_filter_tau : float
         Time constant of the low-pass on mu_hat used by the change detector [s].
     observer_tau : float
@@ -117,6 +120,7 @@ class PiTuning:
     restart_fraction: float = 0.5
     slew_rate: float = 1.0
     settle_time: float = 0.15
+    peak_mismatch: float = 0.1
     mu_filter_tau: float = 0.03
     observer_tau: float = 0.01
     max_creep: float = 0.15
@@ -147,8 +151,9 @@ class PiTuning:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ConfigError(f"PiTuning.{name} must be a positive number, got {v!r}")
-        if not 0.0 < self.restart_fraction < 1.0:
-            raise ConfigError(f"PiTuning.restart_fraction must be in (0, 1), got {self.restart_fraction!r}")
+        for name in ("restart_fraction", "peak_mismatch"):
+            if not 0.0 < getattr(self, name) < 1.0:
+                raise ConfigError(f"PiTuning.{name} must be in (0, 1), got {getattr(self, name)!r}")
         for name in ("change_time", "settle_time", "seek_blank", "drop_time", "calibration_delay"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"PiTuning.{name} must be >= 0, got {getattr(self, name)!r}")
@@ -491,6 +496,16 @@ class TractionController:
                 and inertial <= 0.25 * k.change * self.mu_filt
                 and abs(self.mu_hat - self.mu_filt) <= 0.25 * k.change * self.mu_filt
             ):
+                if self.mu_filt < (1.0 - k.peak_mismatch) * self.mu_hold:
+                    # settled well below the maximum that ended the seek: that maximum was on a
+                    # rail that has gone (it changed during the seek), and the held creepage is
+                    # on the rising side of this one. Seek on from here (fresh draw, seed 8024:
+                    # held 0.141 of 0.172 after a drop from 0.281 during the seek).
+                    self.mode = Mode.SEEK
+                    self._seek_since = t
+                    self._locked = False
+                    self.mu_max, self.s_at_max = -1.0, self.s_ref
+                    return
                 self._armed = True
                 self.mu_hold = self.mu_filt
             return

@@ -42,6 +42,7 @@ _TUNING_DOC = {
     "restart_fraction": ("seeking restarts from this fraction of the creepage", 0.01, 0.99),
     "slew_rate": ("rate of reference moves [1/s]", 1e-4, 100.0),
     "settle_time": ("time before the change detector is armed [s]", 0.0, 10.0),
+    "peak_mismatch": ("a hold settled this fraction below the seek's maximum seeks again", 0.01, 0.99),
     "mu_filter_tau": ("low-pass of the observed adhesion [s]", 1e-4, 10.0),
     "observer_tau": ("wheel-acceleration filter of the observer [s]", 1e-4, 10.0),
     "max_creep": ("creepage reference limit", 1e-3, 1.0),
