@@ -37,6 +37,7 @@ from wheelrail_monitor.ros.signals import StopSignals
 
 __all__ = [
     "QOS",
+    "NEWEST_ONLY",
     "stamp_to_float",
     "float_to_stamp",
     "Params",
@@ -63,6 +64,9 @@ LEVEL_NAMES = {OK: "OK", WARN: "WARN", ERROR: "ERROR", STALE: "STALE"}
 
 #: QoS per role of the graph's topics: the one table of :mod:`wheelrail_monitor.ros.qos` (docs/ros_interface.md).
 QOS: dict[str, QoSProfile] = qos_by_role()
+#: The newest message only, best effort: for a :class:`DrainingSubscription` read when its
+#: value is wanted (``/clock`` behind ``now()``, the live view's torque), not per message.
+NEWEST_ONLY = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
 def stamp_to_float(stamp: TimeMsg) -> float:
@@ -496,7 +500,7 @@ class GraphNode(Node):
             self,
             ClockMsg,
             CLOCK,
-            QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT),
+            NEWEST_ONLY,
             ts.clock_callback,
             None,
         )

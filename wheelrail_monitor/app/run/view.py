@@ -18,7 +18,6 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Vector3Stamped, WrenchStamped
 from rclpy.context import Context
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Bool, Float64, String
 
@@ -49,7 +48,7 @@ from wheelrail_monitor.interface import (
 )
 from wheelrail_monitor.ros.cdr import stamped_doubles
 from wheelrail_monitor.ros.context import private_context
-from wheelrail_monitor.ros.node import LEVEL_NAMES, QOS, DrainingSubscription
+from wheelrail_monitor.ros.node import LEVEL_NAMES, NEWEST_ONLY, QOS, DrainingSubscription
 
 #: Scoring puts an estimate this much before its stamp [s]: at a change of condition, on the
 #: side of the samples it was made from (:meth:`LiveView.summary`).
@@ -166,7 +165,7 @@ class LiveView:
             node,
             WrenchStamped,
             TORQUE,
-            QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT),
+            NEWEST_ONLY,
             self._on_torque,
             None,
             on_bad=lambda _data, _exc: None,
